@@ -1,0 +1,1 @@
+"""Camera calibration: board detection, intrinsics, world extrinsics, the contract's JSON."""

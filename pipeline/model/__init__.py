@@ -1,0 +1,1 @@
+"""The rig model: geometry, platform kinematics, equations of motion, fast integrator."""

@@ -1,0 +1,536 @@
+"""session.toml (contract v1, docs/session-format.md) read once into validated dataclasses.
+
+Every key, its unit and its default is listed in ``_SCHEMA`` below and documented in
+docs/session-keys.md (a test checks that the two agree). A missing required key or an
+impossible value raises :class:`SessionError` naming the file and the dotted key; an
+unknown key logs a warning naming the closest known key.
+"""
+
+from __future__ import annotations
+
+import difflib
+import logging
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.errors import SessionError
+
+log = logging.getLogger(__name__)
+
+ANGLES = ("theta1", "psi1", "theta2", "psi2")  # the order of q everywhere in code and files
+
+# Table 1 of the paper: roll amplitude (deg), pitch amplitude (deg), roll period (s), pitch period (s)
+SEA_STATES = {4: (5.0, 1.0, 14.8, 6.0), 5: (9.0, 2.0, 14.8, 6.0), 6: (13.0, 3.0, 14.8, 6.0)}
+
+
+@dataclass(frozen=True)
+class Damping:
+    """Viscous damping on each angle's absolute rate (N m s / rad)."""
+
+    theta1: float = 0.0
+    psi1: float = 0.0
+    theta2: float = 0.0
+    psi2: float = 0.0
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.theta1, self.psi1, self.theta2, self.psi2])
+
+
+@dataclass(frozen=True)
+class Pulleys:
+    """Auxiliary-cable pulleys in the ship frame S (m), each (3,)."""
+
+    C: np.ndarray
+    J: np.ndarray
+    Q: np.ndarray
+
+
+@dataclass(frozen=True)
+class Rig:
+    hook_mass_kg: float  # m1
+    main_cable_m: float  # L1
+    suspension_point_m: np.ndarray  # A in S, (3,)
+    payload_mass_kg: float | None = None  # m2; None for a single pendulum
+    link_cable_m: float | None = None  # L2; None for a single pendulum
+    gravity_m_s2: float = 9.81
+    damping: Damping = field(default_factory=Damping)
+    pulleys: Pulleys | None = None
+
+    @property
+    def is_double(self) -> bool:
+        return self.link_cable_m is not None
+
+
+@dataclass(frozen=True)
+class AntiSwing:
+    enabled: bool = False
+    k_l: float = 0.1  # s/rad
+    pretension_n: float = 0.0
+    max_tension_n: float = 200.0
+    law: str = "paper"  # "paper" (as printed) or "symmetric"
+
+
+@dataclass(frozen=True)
+class Platform:
+    log: Path | None = None
+    clock: str = "platform"
+
+
+@dataclass(frozen=True)
+class Alignment:
+    method: str = "auto"  # auto | manual
+    offset_s: float = 0.0
+    drift_ppm: float = 0.0
+    search_s: float = 20.0
+
+
+@dataclass(frozen=True)
+class Board:
+    type: str = "chessboard"  # chessboard | charuco
+    inner_corners: tuple[int, int] = (9, 6)  # columns, rows
+    square_m: float = 0.025
+    dictionary: str = "DICT_5X5_100"
+    marker_m: float | None = None
+
+
+@dataclass(frozen=True)
+class Camera:
+    name: str
+    source: Path  # folder of frame_NNNNNN.png or a video file
+    timestamps: Path | None  # resolved default; None when no file exists
+    exposure_s: float | None = None
+    calibration: Path | None = None
+    intrinsics_images: Path | None = None
+    extrinsics_image: Path | None = None
+    board_origin_m: np.ndarray | None = None
+    board_x_axis: np.ndarray | None = None
+    board_y_axis: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Marker:
+    name: str
+    role: str  # hook | payload | pivot | platform
+    appearance: str  # color | bright
+    radius_m: float
+    bgr: tuple[int, int, int] | None = None
+    position_m: np.ndarray | None = None  # ship frame, platform markers only
+
+
+@dataclass(frozen=True)
+class Excitation:
+    """roll = A_r sin(2 pi t / T_r), pitch = A_p sin(2 pi t / T_p) (deg, s)."""
+
+    roll_amplitude_deg: float = 0.0
+    pitch_amplitude_deg: float = 0.0
+    roll_period_s: float = 14.8
+    pitch_period_s: float = 6.0
+    sea_state: int | None = None
+
+    @property
+    def is_zero(self) -> bool:
+        return self.roll_amplitude_deg == 0.0 and self.pitch_amplitude_deg == 0.0
+
+
+@dataclass(frozen=True)
+class Simulation:
+    initial_deg: np.ndarray = field(default_factory=lambda: np.zeros(4))  # theta1, psi1, theta2, psi2
+    initial_rate_deg_s: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    duration_s: float = 60.0
+    excitation: Excitation = field(default_factory=Excitation)
+
+
+FIT_FREE_GROUPS = ("damping", "k_l", "pretension", "initial_state", "cable_lengths", "time_offset")
+
+
+@dataclass(frozen=True)
+class Fit:
+    free: tuple[str, ...] = ("damping", "k_l", "initial_state")
+    window_s: tuple[float, float] | None = None  # None: the whole record
+
+
+@dataclass(frozen=True)
+class Session:
+    path: Path  # the session folder
+    toml_path: Path
+    name: str
+    frame_interval_s: float
+    notes: str
+    rig: Rig
+    antiswing: AntiSwing
+    platform: Platform
+    alignment: Alignment
+    board: Board
+    cameras: tuple[Camera, ...]
+    markers: tuple[Marker, ...]
+    simulation: Simulation
+    fit: Fit
+    raw: dict  # the parsed TOML, for hashing config keys per stage
+
+    def marker(self, role: str) -> Marker | None:
+        """The first marker with this role, or None."""
+        return next((m for m in self.markers if m.role == role), None)
+
+    def markers_with_role(self, role: str) -> tuple[Marker, ...]:
+        return tuple(m for m in self.markers if m.role == role)
+
+
+# ----------------------------------------------------------------------------------------
+# Schema: table -> {key: (kind, default)}. kind is one of the checkers in _CHECK.
+# REQUIRED marks keys with no default. "*" tables are free-form (checked elsewhere).
+REQUIRED = object()
+
+_SCHEMA: dict[str, dict[str, tuple[str, object]]] = {
+    "session": {"name": ("str", REQUIRED), "frame_interval_s": ("pos", 0.03), "notes": ("str", "")},
+    "rig": {
+        "hook_mass_kg": ("pos", REQUIRED), "payload_mass_kg": ("pos", None),
+        "main_cable_m": ("pos", REQUIRED), "link_cable_m": ("pos", None),
+        "suspension_point_m": ("vec3", REQUIRED), "gravity_m_s2": ("pos", 9.81),
+    },
+    "rig.damping": {f"{a}_n_m_s": ("nonneg", 0.0) for a in ANGLES},
+    "rig.pulleys_m": {"C": ("vec3", REQUIRED), "J": ("vec3", REQUIRED), "Q": ("vec3", REQUIRED)},
+    "antiswing": {
+        "enabled": ("bool", False), "k_l": ("nonneg", 0.1), "pretension_n": ("nonneg", 0.0),
+        "max_tension_n": ("pos", 200.0), "law": ("str", "paper"),
+    },
+    "platform": {"log": ("str", None), "clock": ("str", "platform")},
+    "alignment": {
+        "method": ("str", "auto"), "offset_s": ("num", 0.0), "drift_ppm": ("num", 0.0),
+        "search_s": ("pos", 20.0),
+    },
+    "calibration.board": {
+        "type": ("str", "chessboard"), "inner_corners": ("int2", (9, 6)), "square_m": ("pos", 0.025),
+        "dictionary": ("str", "DICT_5X5_100"), "marker_m": ("pos", None),
+    },
+    "camera": {
+        "name": ("str", REQUIRED), "source": ("str", REQUIRED), "timestamps": ("str", None),
+        "exposure_s": ("nonneg", None), "calibration": ("str", None), "intrinsics_images": ("str", None),
+        "extrinsics_image": ("str", None), "board_origin_m": ("vec3", None),
+        "board_x_axis": ("vec3", None), "board_y_axis": ("vec3", None),
+    },
+    "marker": {
+        "name": ("str", REQUIRED), "role": ("str", REQUIRED), "appearance": ("str", "color"),
+        "bgr": ("bgr", None), "radius_m": ("pos", REQUIRED), "position_m": ("vec3", None),
+    },
+    "simulation": {
+        "initial_deg": ("vec4", (0.0, 0.0, 0.0, 0.0)), "initial_rate_deg_s": ("vec4", (0.0, 0.0, 0.0, 0.0)),
+        "duration_s": ("pos", 60.0),
+    },
+    "simulation.excitation": {
+        "sea_state": ("int", None), "roll_amplitude_deg": ("num", None), "pitch_amplitude_deg": ("num", None),
+        "roll_period_s": ("pos", None), "pitch_period_s": ("pos", None),
+    },
+    "fit": {"free": ("strlist", ("damping", "k_l", "initial_state")), "window_s": ("num2", None)},
+}
+_SUBTABLES = {"rig": ("damping", "pulleys_m"), "calibration": ("board",), "simulation": ("excitation",)}
+_CHOICES = {
+    ("antiswing", "law"): ("paper", "symmetric"),
+    ("alignment", "method"): ("auto", "manual"),
+    ("calibration.board", "type"): ("chessboard", "charuco"),
+    ("marker", "role"): ("hook", "payload", "pivot", "platform"),
+    ("marker", "appearance"): ("color", "bright"),
+}
+
+
+class _Reader:
+    """Checks one TOML table against the schema; errors name the file and dotted key."""
+
+    def __init__(self, file: Path):
+        self.file = file
+
+    def fail(self, key: str, what: str) -> SessionError:
+        return SessionError(f"{self.file}: key '{key}': {what}")
+
+    def table(self, data: dict, schema_name: str, label: str) -> dict:
+        """Validated values of one table, defaults filled in. ``label`` is the dotted prefix."""
+        if not isinstance(data, dict):
+            raise self.fail(label, "must be a table")
+        schema = _SCHEMA[schema_name]
+        known = set(schema) | set(_SUBTABLES.get(schema_name, ()))
+        for key in data:
+            if key not in known:
+                self.warn_unknown(f"{label}.{key}", key, known)
+        out = {}
+        for key, (kind, default) in schema.items():
+            dotted = f"{label}.{key}"
+            if key not in data:
+                if default is REQUIRED:
+                    close = difflib.get_close_matches(key, [k for k in data if k not in known], n=1)
+                    hint = f" (found '{close[0]}': misspelt?)" if close else ""
+                    raise self.fail(dotted, f"missing required key{hint}")
+                out[key] = default
+                continue
+            out[key] = self.check(kind, data[key], dotted)
+            choices = _CHOICES.get((schema_name, key))
+            if choices and out[key] not in choices:
+                raise self.fail(dotted, f"must be one of {', '.join(choices)}, got '{out[key]}'")
+        return out
+
+    def warn_unknown(self, dotted: str, key: str, known) -> None:
+        close = difflib.get_close_matches(key, sorted(known), n=1, cutoff=0.5)
+        hint = f"; did you mean '{close[0]}'?" if close else ""
+        log.warning("%s: unknown key '%s' ignored%s", self.file, dotted, hint)
+
+    def check(self, kind: str, value, key: str):
+        return _CHECK[kind](self, value, key)
+
+    def number(self, value, key: str) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.fail(key, f"must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise self.fail(key, f"must be finite, got {value!r}")
+        return float(value)
+
+    def vector(self, value, key: str, n: int) -> np.ndarray:
+        if not isinstance(value, list) or len(value) != n:
+            raise self.fail(key, f"must be a list of {n} numbers, got {value!r}")
+        return np.array([self.number(v, key) for v in value])
+
+
+def _positive(r: _Reader, v, k):
+    x = r.number(v, k)
+    if x <= 0:
+        raise r.fail(k, f"must be positive, got {x:g}")
+    return x
+
+
+def _nonnegative(r: _Reader, v, k):
+    x = r.number(v, k)
+    if x < 0:
+        raise r.fail(k, f"must not be negative, got {x:g}")
+    return x
+
+
+def _string(r: _Reader, v, k):
+    if not isinstance(v, str):
+        raise r.fail(k, f"must be a string, got {v!r}")
+    return v
+
+
+def _boolean(r: _Reader, v, k):
+    if not isinstance(v, bool):
+        raise r.fail(k, f"must be true or false, got {v!r}")
+    return v
+
+
+def _integer(r: _Reader, v, k):
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise r.fail(k, f"must be an integer, got {v!r}")
+    return v
+
+
+def _int_pair(r: _Reader, v, k):
+    if not (isinstance(v, list) and len(v) == 2 and all(isinstance(x, int) and x > 1 for x in v)):
+        raise r.fail(k, f"must be two integers > 1, got {v!r}")
+    return (v[0], v[1])
+
+
+def _bgr(r: _Reader, v, k):
+    if not (isinstance(v, list) and len(v) == 3 and all(isinstance(x, int) and 0 <= x <= 255 for x in v)):
+        raise r.fail(k, f"must be three integers 0-255 (blue, green, red), got {v!r}")
+    return (v[0], v[1], v[2])
+
+
+def _string_list(r: _Reader, v, k):
+    if not (isinstance(v, list) and all(isinstance(x, str) for x in v)):
+        raise r.fail(k, f"must be a list of strings, got {v!r}")
+    return tuple(v)
+
+
+def _num_pair(r: _Reader, v, k):
+    pair = r.vector(v, k, 2)
+    if pair[1] <= pair[0]:
+        raise r.fail(k, f"must be [start, end] with end > start, got {v!r}")
+    return (pair[0], pair[1])
+
+
+_CHECK = {
+    "pos": _positive, "nonneg": _nonnegative, "num": _Reader.number, "str": _string, "bool": _boolean,
+    "int": _integer, "int2": _int_pair, "bgr": _bgr, "strlist": _string_list, "num2": _num_pair,
+    "vec3": lambda r, v, k: r.vector(v, k, 3), "vec4": lambda r, v, k: r.vector(v, k, 4),
+}
+
+
+def load_session(path: str | Path) -> Session:
+    """Read SESSION/session.toml (or a path to the toml itself) into a validated Session."""
+    path = Path(path)
+    toml_path = path if path.suffix == ".toml" else path / "session.toml"
+    folder = toml_path.parent
+    try:
+        raw = tomllib.loads(toml_path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise SessionError(f"{toml_path}: no session.toml here") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SessionError(f"{toml_path}: cannot read ({exc})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SessionError(f"{toml_path}: not valid TOML ({exc})") from None
+    return _build(raw, folder, toml_path)
+
+
+def _sub(raw: dict, dotted: str):
+    node = raw
+    for part in dotted.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return None
+        node = node[part]
+    return node
+
+
+def _build(raw: dict, folder: Path, toml_path: Path) -> Session:
+    r = _Reader(toml_path)
+    top_known = {"session", "rig", "antiswing", "platform", "alignment", "calibration", "camera",
+                 "marker", "simulation", "fit"}
+    for key in raw:
+        if key not in top_known:
+            r.warn_unknown(key, key, top_known)
+    for required in ("session", "rig"):
+        if required not in raw:
+            close = difflib.get_close_matches(required, [k for k in raw if k not in top_known], n=1)
+            hint = f" (found '[{close[0]}]': misspelt?)" if close else ""
+            raise r.fail(required, f"missing required table [{required}]{hint}")
+    s = r.table(raw["session"], "session", "session")
+    rig = _build_rig(r, raw)
+    antiswing = AntiSwing(**r.table(raw.get("antiswing", {}), "antiswing", "antiswing"))
+    if antiswing.enabled and rig.pulleys is None:
+        raise r.fail("rig.pulleys_m", "required when antiswing.enabled = true")
+    platform = r.table(raw.get("platform", {}), "platform", "platform")
+    alignment = Alignment(**r.table(raw.get("alignment", {}), "alignment", "alignment"))
+    board = r.table(_sub(raw, "calibration.board") or {}, "calibration.board", "calibration.board")
+    if isinstance(raw.get("calibration"), dict):
+        for key in raw["calibration"]:
+            if key != "board":
+                r.warn_unknown(f"calibration.{key}", key, {"board"})
+    board = Board(**board)
+    if board.type == "charuco" and board.marker_m is None:
+        raise r.fail("calibration.board.marker_m", "required for a charuco board")
+    cameras = _build_cameras(r, raw, folder)
+    markers = _build_markers(r, raw, rig)
+    return Session(
+        path=folder, toml_path=toml_path, name=s["name"], frame_interval_s=s["frame_interval_s"],
+        notes=s["notes"], rig=rig, antiswing=antiswing,
+        platform=Platform(log=folder / platform["log"] if platform["log"] else None, clock=platform["clock"]),
+        alignment=alignment, board=board, cameras=cameras, markers=markers,
+        simulation=_build_simulation(r, raw), fit=_build_fit(r, raw), raw=raw,
+    )
+
+
+def _build_rig(r: _Reader, raw: dict) -> Rig:
+    rig = r.table(raw["rig"], "rig", "rig")
+    if (rig["link_cable_m"] is None) != (rig["payload_mass_kg"] is None):
+        missing = "rig.link_cable_m" if rig["link_cable_m"] is None else "rig.payload_mass_kg"
+        raise r.fail(missing, "a double pendulum needs both link_cable_m and payload_mass_kg")
+    damping = r.table(_sub(raw, "rig.damping") or {}, "rig.damping", "rig.damping")
+    pulleys_raw = _sub(raw, "rig.pulleys_m")
+    pulleys = None
+    if pulleys_raw is not None:
+        p = r.table(pulleys_raw, "rig.pulleys_m", "rig.pulleys_m")
+        pulleys = Pulleys(C=p["C"], J=p["J"], Q=p["Q"])
+    return Rig(
+        hook_mass_kg=rig["hook_mass_kg"], main_cable_m=rig["main_cable_m"],
+        suspension_point_m=rig["suspension_point_m"], payload_mass_kg=rig["payload_mass_kg"],
+        link_cable_m=rig["link_cable_m"], gravity_m_s2=rig["gravity_m_s2"],
+        damping=Damping(*(damping[f"{a}_n_m_s"] for a in ANGLES)), pulleys=pulleys,
+    )
+
+
+def _array_of_tables(r: _Reader, raw: dict, key: str) -> list:
+    items = raw.get(key, [])
+    if isinstance(items, dict):
+        items = [items]
+    if not isinstance(items, list):
+        raise r.fail(key, f"must be an array of tables [[{key}]]")
+    return items
+
+
+def _build_cameras(r: _Reader, raw: dict, folder: Path) -> tuple[Camera, ...]:
+    items = _array_of_tables(r, raw, "camera")
+    if not items:
+        raise r.fail("camera", "at least one [[camera]] is required")
+    cameras, names = [], set()
+    for i, item in enumerate(items):
+        c = r.table(item, "camera", f"camera[{i}]")
+        if c["name"] in names:
+            raise r.fail(f"camera[{i}].name", f"duplicate camera name '{c['name']}'")
+        names.add(c["name"])
+        source = folder / c["source"]
+        cameras.append(Camera(
+            name=c["name"], source=source, timestamps=_timestamps_path(c["timestamps"], source, folder),
+            exposure_s=c["exposure_s"], calibration=_opt_path(folder, c["calibration"]),
+            intrinsics_images=_opt_path(folder, c["intrinsics_images"]),
+            extrinsics_image=_opt_path(folder, c["extrinsics_image"]),
+            board_origin_m=c["board_origin_m"], board_x_axis=c["board_x_axis"], board_y_axis=c["board_y_axis"],
+        ))
+        if c["calibration"] is None and c["intrinsics_images"] is None:
+            raise r.fail(f"camera[{i}].calibration", f"camera '{c['name']}' needs a calibration file or intrinsics_images")
+    return tuple(cameras)
+
+
+def _opt_path(folder: Path, value: str | None) -> Path | None:
+    return folder / value if value else None
+
+
+def _timestamps_path(value: str | None, source: Path, folder: Path) -> Path | None:
+    """The contract's default: timestamps.csv in a frame folder, <stem>_timestamps.csv beside a video."""
+    if value:
+        return folder / value
+    default = source / "timestamps.csv" if source.suffix == "" else source.with_name(f"{source.stem}_timestamps.csv")
+    return default if default.exists() else None
+
+
+def _build_markers(r: _Reader, raw: dict, rig: Rig) -> tuple[Marker, ...]:
+    markers, names = [], set()
+    for i, item in enumerate(_array_of_tables(r, raw, "marker")):
+        m = r.table(item, "marker", f"marker[{i}]")
+        if m["name"] in names:
+            raise r.fail(f"marker[{i}].name", f"duplicate marker name '{m['name']}'")
+        names.add(m["name"])
+        if m["appearance"] == "color" and m["bgr"] is None:
+            raise r.fail(f"marker[{i}].bgr", "required for appearance = \"color\"")
+        if m["role"] == "platform" and m["position_m"] is None:
+            raise r.fail(f"marker[{i}].position_m", "required for a platform marker")
+        markers.append(Marker(name=m["name"], role=m["role"], appearance=m["appearance"],
+                              radius_m=m["radius_m"], bgr=m["bgr"], position_m=m["position_m"]))
+    roles = [m.role for m in markers]
+    if "hook" not in roles:
+        raise r.fail("marker", "a [[marker]] with role = \"hook\" is required")
+    if rig.is_double and "payload" not in roles:
+        log.warning("%s: no [[marker]] with role = \"payload\": theta2/psi2 will not be measured", r.file)
+    return tuple(markers)
+
+
+def _build_simulation(r: _Reader, raw: dict) -> Simulation:
+    sim = r.table(raw.get("simulation", {}), "simulation", "simulation")
+    exc_raw = _sub(raw, "simulation.excitation")
+    excitation = Excitation()
+    if exc_raw is not None:
+        e = r.table(exc_raw, "simulation.excitation", "simulation.excitation")
+        base = (0.0, 0.0, 14.8, 6.0)
+        if e["sea_state"] is not None:
+            if e["sea_state"] not in SEA_STATES:
+                raise r.fail("simulation.excitation.sea_state", f"must be 4, 5 or 6, got {e['sea_state']}")
+            base = SEA_STATES[e["sea_state"]]
+        names = ("roll_amplitude_deg", "pitch_amplitude_deg", "roll_period_s", "pitch_period_s")
+        values = [e[n] if e[n] is not None else b for n, b in zip(names, base)]
+        excitation = Excitation(*values, sea_state=e["sea_state"])
+    return Simulation(initial_deg=np.asarray(sim["initial_deg"], float),
+                      initial_rate_deg_s=np.asarray(sim["initial_rate_deg_s"], float),
+                      duration_s=sim["duration_s"], excitation=excitation)
+
+
+def _build_fit(r: _Reader, raw: dict) -> Fit:
+    f = r.table(raw.get("fit", {}), "fit", "fit")
+    for group in f["free"]:
+        if group not in FIT_FREE_GROUPS and not _is_parameter_name(group):
+            close = difflib.get_close_matches(group, FIT_FREE_GROUPS, n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+            raise r.fail("fit.free", f"unknown parameter group '{group}'{hint}")
+    return Fit(free=f["free"], window_s=f["window_s"])
+
+
+def _is_parameter_name(name: str) -> bool:
+    """A dotted session key that the fit can free one by one (e.g. 'rig.damping.theta1_n_m_s')."""
+    return name.startswith(("rig.", "antiswing.", "simulation.", "time_offset"))
