@@ -185,7 +185,7 @@ class Session:
 REQUIRED = object()
 
 _SCHEMA: dict[str, dict[str, tuple[str, object]]] = {
-    "session": {"name": ("str", REQUIRED), "frame_interval_s": ("pos", 0.03), "notes": ("str", "")},
+    "session": {"name": ("str", None), "frame_interval_s": ("pos", 0.03), "notes": ("str", "")},
     "rig": {
         "hook_mass_kg": ("pos", REQUIRED), "payload_mass_kg": ("pos", None),
         "main_cable_m": ("pos", REQUIRED), "link_cable_m": ("pos", None),
@@ -410,9 +410,9 @@ def _build(raw: dict, folder: Path, toml_path: Path) -> Session:
     cameras = _build_cameras(r, raw, folder)
     markers = _build_markers(r, raw, rig)
     return Session(
-        path=folder, toml_path=toml_path, name=s["name"], frame_interval_s=s["frame_interval_s"],
+        path=folder, toml_path=toml_path, name=s["name"] or folder.resolve().name, frame_interval_s=s["frame_interval_s"],
         notes=s["notes"], rig=rig, antiswing=antiswing,
-        platform=Platform(log=folder / platform["log"] if platform["log"] else None, clock=platform["clock"]),
+        platform=Platform(log=_platform_log_path(platform["log"], folder), clock=platform["clock"]),
         alignment=alignment, board=board, cameras=cameras, markers=markers,
         simulation=_build_simulation(r, raw), fit=_build_fit(r, raw), raw=raw,
     )
@@ -459,14 +459,30 @@ def _build_cameras(r: _Reader, raw: dict, folder: Path) -> tuple[Camera, ...]:
         source = folder / c["source"]
         cameras.append(Camera(
             name=c["name"], source=source, timestamps=_timestamps_path(c["timestamps"], source, folder),
-            exposure_s=c["exposure_s"], calibration=_opt_path(folder, c["calibration"]),
+            exposure_s=c["exposure_s"], calibration=_calibration_path(c, folder),
             intrinsics_images=_opt_path(folder, c["intrinsics_images"]),
             extrinsics_image=_opt_path(folder, c["extrinsics_image"]),
             board_origin_m=c["board_origin_m"], board_x_axis=c["board_x_axis"], board_y_axis=c["board_y_axis"],
         ))
-        if c["calibration"] is None and c["intrinsics_images"] is None:
+        if cameras[-1].calibration is None and c["intrinsics_images"] is None:
             raise r.fail(f"camera[{i}].calibration", f"camera '{c['name']}' needs a calibration file or intrinsics_images")
     return tuple(cameras)
+
+
+def _platform_log_path(value: str | None, folder: Path) -> Path | None:
+    """[platform].log, or SESSION/platform.csv when the key is absent and that file exists."""
+    if value:
+        return folder / value
+    default = folder / "platform.csv"
+    return default if default.exists() else None
+
+
+def _calibration_path(camera: dict, folder: Path) -> Path | None:
+    """[[camera]].calibration, or calib/<name>.json when neither it nor intrinsics_images is given."""
+    if camera["calibration"]:
+        return folder / camera["calibration"]
+    default = folder / "calib" / f"{camera['name']}.json"
+    return default if camera["intrinsics_images"] is None and default.exists() else None
 
 
 def _opt_path(folder: Path, value: str | None) -> Path | None:

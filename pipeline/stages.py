@@ -1,0 +1,318 @@
+"""The stage graph: what each stage reads and writes, input hashes, what to re-run.
+
+A stage re-runs when the hash of its inputs changed: the files it reads (small files by
+content; frame folders and videos by name, size and modification time, since hashing
+gigabytes of frames would cost more than tracking them), the session.toml tables it
+depends on, and the source code of the modules it runs. The hash is stored in
+``RESULTS/.stages/<stage>.json`` only after every output of the stage has been written
+(atomically), so a run stopped halfway leaves the previous results and manifests intact
+and the next run resumes at the first stage whose manifest does not match.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import pandas as pd
+
+from calibration.io import CameraCalibration, load_calibration
+from pipeline.errors import DataError, InputError
+from pipeline.io_utils import write_csv_atomic, write_json_atomic
+from pipeline.platform_log import PlatformLog, read_platform_log
+from pipeline.session import Session
+
+log = logging.getLogger(__name__)
+
+_ROOT = Path(__file__).resolve().parents[1]
+_BIG_FILE = 4 * 1024 * 1024  # files larger than this are fingerprinted by size and mtime
+
+
+@dataclass
+class Context:
+    """What a stage needs: the session, the results folder, cached upstream artifacts."""
+
+    session: Session
+    out: Path
+    _cache: dict = field(default_factory=dict)
+
+    def calibrations(self) -> dict[str, CameraCalibration]:
+        if "calibrations" not in self._cache:
+            cals = {}
+            for cam in self.session.cameras:
+                cals[cam.name] = load_calibration(self.out / "calibration" / f"{cam.name}.json")
+            self._cache["calibrations"] = cals
+        return self._cache["calibrations"]
+
+    def csv(self, name: str) -> pd.DataFrame:
+        path = self.out / name
+        if not path.exists():
+            raise DataError(f"{path}: missing; run the stage that writes it first")
+        return pd.read_csv(path)
+
+    def json(self, name: str) -> dict:
+        path = self.out / name
+        if not path.exists():
+            raise DataError(f"{path}: missing; run the stage that writes it first")
+        return json.loads(path.read_text(encoding="utf-8"))
+
+    def platform_log(self) -> PlatformLog | None:
+        if "platform_log" not in self._cache:
+            path = self.session.platform.log
+            self._cache["platform_log"] = read_platform_log(path) if path is not None else None
+        return self._cache["platform_log"]
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One stage: its name, what it reads (files, toml tables, code), what it writes."""
+
+    name: str
+    run: Callable[[Context], None]
+    outputs: Callable[[Session], list[str]]  # paths relative to the results folder
+    input_files: Callable[[Session], list[Path]]  # session inputs (frames, logs, images)
+    upstream: tuple[str, ...]  # stages whose outputs it reads
+    config_tables: tuple[str, ...]  # session.toml tables it depends on
+    modules: tuple[str, ...]  # source folders/files whose code it runs, relative to the repo
+    essential: bool = True  # a failing non-essential stage is reported and the run goes on
+
+
+# ---------------------------------------------------------------------------- stage bodies
+def _run_calibrate(ctx: Context) -> None:
+    from calibration import calibrate_camera
+    from calibration.io import save_calibration
+
+    for cam in ctx.session.cameras:
+        cal = calibrate_camera(ctx.session, cam)
+        cal.camera = cam.name
+        save_calibration(cal, ctx.out / "calibration" / f"{cam.name}.json")
+        log.info("calibrated %s: reprojection RMS %.3f px", cam.name, cal.rms_px)
+
+
+def _run_track(ctx: Context) -> None:
+    from pipeline.track import track_session
+
+    tracks = track_session(ctx.session, ctx.calibrations())
+    write_csv_atomic(ctx.out / "tracks.csv", tracks)
+
+
+def _run_align(ctx: Context) -> None:
+    from pipeline.align import estimate_alignment
+
+    result = estimate_alignment(ctx.session, ctx.csv("tracks.csv"), ctx.calibrations(), ctx.platform_log())
+    write_json_atomic(ctx.out / "alignment.json", result.to_json())
+
+
+def _run_reconstruct(ctx: Context) -> None:
+    from pipeline.reconstruct import reconstruct
+
+    rec = reconstruct(ctx.session, ctx.csv("tracks.csv"), ctx.calibrations(), ctx.platform_log(),
+                      ctx.json("alignment.json"))
+    write_csv_atomic(ctx.out / "angles.csv", rec.angles)
+    write_csv_atomic(ctx.out / "aligned.csv", rec.aligned)
+
+
+def _run_fit(ctx: Context) -> None:
+    from pipeline.fit import fit_session
+
+    result = fit_session(ctx.session, ctx.csv("aligned.csv"), ctx.platform_log(), ctx.json("alignment.json"))
+    write_csv_atomic(ctx.out / "simulation.csv", result.simulation)
+    if getattr(result, "residuals", None) is not None:
+        write_csv_atomic(ctx.out / "residuals.csv", result.residuals)
+    write_json_atomic(ctx.out / "fit.json", result.to_json())
+
+
+def _run_error_budget(ctx: Context) -> None:
+    from pipeline.error_budget import estimate_error_budget
+
+    write_json_atomic(ctx.out / "error_budget.json", estimate_error_budget(ctx.session, ctx.out))
+
+
+def _run_recording(ctx: Context) -> None:
+    from pipeline.rerun_log import write_recording
+
+    write_recording(ctx.session, ctx.out, ctx.out / "recording.rrd")
+
+
+def _run_report(ctx: Context) -> None:
+    from pipeline.report import write_report
+
+    write_report(ctx.session, ctx.out, ctx.out / "report.html")
+
+
+# ------------------------------------------------------------------------ stage inputs
+def _calibration_files(s: Session) -> list[Path]:
+    files = []
+    for cam in s.cameras:
+        for p in (cam.calibration, cam.intrinsics_images, cam.extrinsics_image):
+            if p is not None:
+                files.append(p)
+    return files
+
+
+def _frame_files(s: Session) -> list[Path]:
+    return [p for cam in s.cameras for p in (cam.source, cam.timestamps) if p is not None]
+
+
+def _log_files(s: Session) -> list[Path]:
+    return [s.platform.log] if s.platform.log is not None else []
+
+
+def _none(s: Session) -> list[Path]:
+    return []
+
+
+_MODEL = ("pipeline/model", "pipeline/session.py")
+_VISION = ("pipeline/frames.py", "pipeline/track.py", "calibration")
+
+STAGES: tuple[Stage, ...] = (
+    Stage("calibrate", _run_calibrate, lambda s: [f"calibration/{c.name}.json" for c in s.cameras],
+          _calibration_files, (), ("camera", "calibration"), ("calibration", "pipeline/session.py")),
+    Stage("track", _run_track, lambda s: ["tracks.csv"], _frame_files, ("calibrate",),
+          ("session", "rig", "camera", "marker"), _VISION + ("pipeline/session.py", "pipeline/model/geometry.py")),
+    Stage("align", _run_align, lambda s: ["alignment.json"], _log_files, ("calibrate", "track"),
+          ("rig", "marker", "platform", "alignment"), ("pipeline/align.py", "pipeline/platform_log.py") + _MODEL),
+    Stage("reconstruct", _run_reconstruct, lambda s: ["angles.csv", "aligned.csv"], _log_files,
+          ("calibrate", "track", "align"), ("session", "rig", "marker", "platform"),
+          ("pipeline/reconstruct.py", "pipeline/platform_log.py", "calibration/io.py") + _MODEL),
+    Stage("fit", _run_fit, lambda s: ["fit.json", "simulation.csv"], _log_files, ("reconstruct", "align"),
+          ("rig", "antiswing", "simulation", "fit", "platform"), ("pipeline/fit.py",) + _MODEL),
+    Stage("error_budget", _run_error_budget, lambda s: ["error_budget.json"], _frame_files,
+          ("calibrate", "track", "reconstruct", "fit"), ("session", "rig", "camera", "marker"),
+          ("pipeline/error_budget.py", "pipeline/synth", "pipeline/reconstruct.py") + _VISION + _MODEL,
+          essential=False),
+    Stage("recording", _run_recording, lambda s: ["recording.rrd"], _frame_files,
+          ("calibrate", "track", "reconstruct", "fit", "align"), ("session", "rig", "camera", "marker"),
+          ("pipeline/rerun_log.py", "pipeline/frames.py") + _MODEL, essential=False),
+    Stage("report", _run_report, lambda s: ["report.html"], _none,
+          ("calibrate", "track", "align", "reconstruct", "fit", "error_budget"), ("session", "rig"),
+          ("pipeline/report",)),
+)
+STAGE_NAMES = tuple(s.name for s in STAGES)
+
+
+# ------------------------------------------------------------------------------ hashing
+def _fingerprint(path: Path, h) -> None:
+    """Feed one input path (file or folder) into the hash ``h``."""
+    if path.is_dir():
+        for child in sorted(p for p in path.rglob("*") if p.is_file()):
+            _fingerprint(child, h)
+        return
+    h.update(str(path).encode())
+    if not path.exists():
+        h.update(b"<missing>")
+        return
+    st = path.stat()
+    if st.st_size > _BIG_FILE or path.suffix.lower() in (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"):
+        h.update(f"{st.st_size}:{st.st_mtime_ns}".encode())
+    else:
+        h.update(path.read_bytes())
+
+
+def _code_hash(modules: tuple[str, ...], h) -> None:
+    for rel in modules:
+        root = _ROOT / rel
+        files = sorted(root.rglob("*.py")) if root.is_dir() else [root]
+        for f in files:
+            if f.exists():
+                h.update(f.relative_to(_ROOT).as_posix().encode())
+                h.update(f.read_bytes())
+
+
+def stage_hash(stage: Stage, session: Session, out: Path) -> str:
+    """Hash of everything the stage reads: input files, config tables, code, upstream outputs."""
+    h = hashlib.sha256()
+    h.update(stage.name.encode())
+    config = {t: session.raw.get(t) for t in stage.config_tables}
+    h.update(json.dumps(config, sort_keys=True, default=str).encode())
+    for path in stage.input_files(session):
+        _fingerprint(path, h)
+    _code_hash(stage.modules, h)
+    for name in stage.upstream:
+        manifest = _manifest_path(out, name)
+        h.update(manifest.read_bytes() if manifest.exists() else b"<not run>")
+    return h.hexdigest()
+
+
+def _manifest_path(out: Path, name: str) -> Path:
+    return out / ".stages" / f"{name}.json"
+
+
+def is_current(stage: Stage, session: Session, out: Path, digest: str) -> bool:
+    manifest = _manifest_path(out, stage.name)
+    if not manifest.exists():
+        return False
+    try:
+        recorded = json.loads(manifest.read_text()).get("hash")
+    except (OSError, json.JSONDecodeError):
+        return False
+    return recorded == digest and all((out / o).exists() for o in stage.outputs(session))
+
+
+# ------------------------------------------------------------------------------ running
+@dataclass
+class StageOutcome:
+    name: str
+    status: str  # ran | skipped | failed
+    seconds: float = 0.0
+    message: str = ""
+
+
+def stage_by_name(name: str) -> Stage:
+    for stage in STAGES:
+        if stage.name == name:
+            return stage
+    raise KeyError(name)
+
+
+def run_stages(session: Session, out: Path, until: str | None = None, force_from: str | None = None,
+               only: str | None = None) -> list[StageOutcome]:
+    """Run the stage graph up to ``until`` (default: all).
+
+    A stage runs when its input hash changed, when it is ``force_from`` or after it, or
+    when it is ``only`` (then the stages before it run only if they are out of date).
+    Raises the first stage's InputError after recording the outcomes so far.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    ctx = Context(session=session, out=out)
+    forced = False
+    outcomes: list[StageOutcome] = []
+    for stage in STAGES:
+        forced = forced or stage.name in (force_from, only)
+        digest = stage_hash(stage, session, out)
+        if not forced and is_current(stage, session, out, digest):
+            outcomes.append(StageOutcome(stage.name, "skipped", message="inputs unchanged"))
+            log.info("stage %-12s up to date (inputs unchanged)", stage.name)
+        else:
+            outcomes.append(_run_guarded(stage, ctx, digest))
+        if stage.name in (until, only):
+            break
+    return outcomes
+
+
+def _run_guarded(stage: Stage, ctx: Context, digest: str) -> StageOutcome:
+    """Run a stage; a non-essential one that fails is logged and reported, not raised."""
+    if stage.essential:
+        return _run_one(stage, ctx, digest)
+    try:
+        return _run_one(stage, ctx, digest)
+    except (InputError, ArithmeticError, ValueError, RuntimeError) as exc:
+        log.warning("stage %s failed, the run goes on without it: %s", stage.name, exc)
+        return StageOutcome(stage.name, "failed", message=str(exc))
+
+
+def _run_one(stage: Stage, ctx: Context, digest: str) -> StageOutcome:
+    log.info("stage %-12s running", stage.name)
+    start = time.perf_counter()
+    stage.run(ctx)
+    seconds = time.perf_counter() - start
+    write_json_atomic(_manifest_path(ctx.out, stage.name),
+                      {"stage": stage.name, "hash": digest, "seconds": round(seconds, 3),
+                       "finished": time.strftime("%Y-%m-%dT%H:%M:%S"), "outputs": stage.outputs(ctx.session)})
+    log.info("stage %-12s done in %.1f s", stage.name, seconds)
+    return StageOutcome(stage.name, "ran", seconds)

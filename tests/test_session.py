@@ -1,0 +1,110 @@
+"""session.toml parsing: the contract's example, defaults, and one-line errors naming the key."""
+
+from __future__ import annotations
+
+import logging
+import re
+
+import numpy as np
+import pytest
+
+from pipeline.errors import SessionError
+from pipeline.session import REQUIRED, SEA_STATES, _SCHEMA, load_session
+from tests.conftest import REPO, replace_line
+
+
+def test_contract_example_parses_with_units(write_session):
+    s = load_session(write_session())
+    assert s.rig.main_cable_m == 1.0 and s.rig.link_cable_m == 0.5 and s.rig.is_double
+    np.testing.assert_allclose(s.rig.suspension_point_m, [1.18, 0.0, 2.21])
+    np.testing.assert_allclose(s.rig.damping.as_array(), [0.3, 0.3, 0.05, 0.05])
+    np.testing.assert_allclose(s.rig.pulleys.J, [0.84, -0.78, 2.15])
+    assert s.antiswing.enabled and s.antiswing.k_l == 0.5 and s.antiswing.law == "paper"
+    assert s.simulation.excitation.roll_amplitude_deg == SEA_STATES[5][0] == 9.0
+    assert s.cameras[0].source == s.path / "cam0"
+    assert s.marker("hook").bgr == (40, 40, 200) and s.marker("pivot").radius_m == 0.03
+    assert s.fit.window_s == (0.0, 60.0)
+
+
+def test_defaults_for_a_minimal_single_pendulum(write_session):
+    text = """
+[session]
+[rig]
+hook_mass_kg = 2.0
+main_cable_m = 0.6
+suspension_point_m = [0, 0, 1]
+[[camera]]
+name = "c"
+source = "c.mp4"
+calibration = "c.json"
+[[marker]]
+name = "bob"
+role = "hook"
+appearance = "bright"
+radius_m = 0.02
+"""
+    folder = write_session(text, name="minimal")
+    s = load_session(folder)
+    assert s.name == "minimal" and s.frame_interval_s == 0.03
+    assert not s.rig.is_double and s.rig.gravity_m_s2 == 9.81 and s.rig.pulleys is None
+    assert not s.antiswing.enabled and s.platform.log is None
+    assert s.simulation.excitation.is_zero and s.alignment.method == "auto"
+
+
+@pytest.mark.parametrize("pattern, new, key", [
+    (r"main_cable_m", "", "rig.main_cable_m"),
+    (r"main_cable_m", "main_cable_m = -1.0", "rig.main_cable_m"),
+    (r"hook_mass_kg", "hook_mass_kg = nan", "rig.hook_mass_kg"),
+    (r"suspension_point_m", "suspension_point_m = [1.0, 2.0]", "rig.suspension_point_m"),
+    (r"k_l", "k_l = \"fast\"", "antiswing.k_l"),
+    (r"sea_state", "sea_state = 9", "simulation.excitation.sea_state"),
+    (r"role = \"hook\"", "role = \"crane\"", "marker[0].role"),
+    (r"bgr = \[40, 40, 200\]", "bgr = [40, 40, 300]", "marker[0].bgr"),
+])
+def test_bad_value_is_one_line_naming_file_and_key(write_session, example_toml, pattern, new, key):
+    folder = write_session(replace_line(example_toml, pattern, new))
+    with pytest.raises(SessionError) as err:
+        load_session(folder)
+    message = str(err.value)
+    assert "\n" not in message and f"'{key}'" in message and "session.toml" in message
+
+
+def test_misspelt_required_key_errors_and_suggests(write_session, example_toml, caplog):
+    folder = write_session(replace_line(example_toml, r"main_cable_m", "main_cabel_m = 1.0"))
+    with caplog.at_level(logging.WARNING), pytest.raises(SessionError, match="main_cabel_m"):
+        load_session(folder)
+    assert any("did you mean 'main_cable_m'" in r.getMessage() for r in caplog.records)
+
+
+def test_unknown_optional_key_warns_with_closest(write_session, example_toml, caplog):
+    folder = write_session(replace_line(example_toml, r"pretension_n", "pretension = 5.0"))
+    with caplog.at_level(logging.WARNING):
+        s = load_session(folder)
+    assert s.antiswing.pretension_n == 0.0
+    assert any("did you mean 'pretension_n'" in r.getMessage() for r in caplog.records)
+
+
+def test_device_without_pulleys_is_an_error(write_session, example_toml):
+    text = example_toml.replace("[rig.pulleys_m]\nC = [1.67, 0.0, 2.30]\nJ = [0.84, -0.78, 2.15]\nQ = [0.84, 0.78, 2.15]\n", "")
+    with pytest.raises(SessionError, match="rig.pulleys_m"):
+        load_session(write_session(text))
+
+
+def test_not_toml_and_missing_file(write_session, tmp_path):
+    with pytest.raises(SessionError, match="no session.toml"):
+        load_session(tmp_path / "nowhere")
+    with pytest.raises(SessionError, match="not valid TOML"):
+        load_session(write_session("[rig\nx=1"))
+
+
+def test_docs_list_every_schema_key_with_its_default():
+    doc = (REPO / "docs" / "session-keys.md").read_text()
+    for table, keys in _SCHEMA.items():
+        section = doc.split(f"`[{table}]`" if table not in ("camera", "marker") else f"`[[{table}]]`")[1].split("\n## ")[0]
+        for key, (_, default) in keys.items():
+            row = re.search(rf"^\| `{re.escape(key)}` \|.*$", section, re.M)
+            assert row, f"{table}.{key} missing from docs/session-keys.md"
+            if default is REQUIRED:
+                assert "**required**" in row.group(0)
+            elif default not in (None, ""):
+                assert f"`{default}`" in row.group(0), f"{table}.{key} default"

@@ -1,0 +1,85 @@
+"""The stage graph re-runs a stage exactly when its inputs changed, and resumes after a crash."""
+
+from __future__ import annotations
+
+import pytest
+
+from pipeline import stages
+from pipeline.session import load_session
+
+
+def _toy_graph(calls: list[str], fail_second: dict):
+    """Two stages: 'first' reads the platform log and writes a.txt; 'second' reads a.txt."""
+
+    def first(ctx):
+        calls.append("first")
+        (ctx.out / "a.txt").write_text(ctx.session.platform.log.read_text())
+
+    def second(ctx):
+        calls.append("second")
+        if fail_second.get("fail"):
+            raise KeyboardInterrupt
+        (ctx.out / "b.txt").write_text((ctx.out / "a.txt").read_text().upper())
+
+    return (
+        stages.Stage("first", first, lambda s: ["a.txt"], lambda s: [s.platform.log], (), ("platform",),
+                     ("pipeline/stages.py",)),
+        stages.Stage("second", second, lambda s: ["b.txt"], lambda s: [], ("first",), ("fit",), ("pipeline/stages.py",)),
+    )
+
+
+@pytest.fixture
+def toy(write_session, monkeypatch):
+    folder = write_session()
+    (folder / "platform.csv").write_text("t_s,roll_deg,pitch_deg\n0,0,0\n")
+    calls, fail = [], {}
+    monkeypatch.setattr(stages, "STAGES", _toy_graph(calls, fail))
+    return folder, calls, fail
+
+
+def test_skips_when_nothing_changed_and_reruns_downstream_on_change(toy):
+    folder, calls, _ = toy
+    out = folder / "results"
+    stages.run_stages(load_session(folder), out)
+    assert calls == ["first", "second"]
+    stages.run_stages(load_session(folder), out)
+    assert calls == ["first", "second"], "nothing changed: nothing re-runs"
+    (folder / "platform.csv").write_text("t_s,roll_deg,pitch_deg\n0,1,0\n")
+    stages.run_stages(load_session(folder), out)
+    assert calls[2:] == ["first", "second"], "an input file changed: the stage and its dependants re-run"
+    assert (out / "b.txt").read_text().startswith("T_S")
+
+
+def test_config_change_reruns_only_the_stage_that_reads_it(toy):
+    folder, calls, _ = toy
+    stages.run_stages(load_session(folder), folder / "results")
+    toml = folder / "session.toml"
+    toml.write_text(toml.read_text().replace('window_s = [0.0, 60.0]', 'window_s = [0.0, 30.0]'))
+    stages.run_stages(load_session(folder), folder / "results")
+    assert calls == ["first", "second", "second"]
+
+
+def test_missing_output_and_force_from(toy):
+    folder, calls, _ = toy
+    out = folder / "results"
+    stages.run_stages(load_session(folder), out)
+    (out / "b.txt").unlink()
+    stages.run_stages(load_session(folder), out)
+    assert calls[-1] == "second" and len(calls) == 3
+    stages.run_stages(load_session(folder), out, force_from="first")
+    assert calls[-2:] == ["first", "second"]
+
+
+def test_interrupted_stage_keeps_previous_results_and_resumes(toy):
+    folder, calls, fail = toy
+    out = folder / "results"
+    stages.run_stages(load_session(folder), out)
+    before = (out / "b.txt").read_text()
+    (folder / "platform.csv").write_text("t_s,roll_deg,pitch_deg\n0,2,0\n")
+    fail["fail"] = True
+    with pytest.raises(KeyboardInterrupt):
+        stages.run_stages(load_session(folder), out)
+    assert (out / "b.txt").read_text() == before, "the interrupted stage left the old output"
+    fail["fail"] = False
+    stages.run_stages(load_session(folder), out)
+    assert calls == ["first", "second", "first", "second", "second"], "resumes at the interrupted stage"
