@@ -169,6 +169,8 @@ def _none(s: Session) -> list[Path]:
 
 _MODEL = ("pipeline/model", "pipeline/session.py")
 _VISION = ("pipeline/frames.py", "pipeline/track.py", "calibration")
+_RECONSTRUCT = ("pipeline/reconstruct.py", "pipeline/reconstruct_inputs.py", "pipeline/ukf_model.py",
+                "pipeline/ukf_filter.py")
 
 STAGES: tuple[Stage, ...] = (
     Stage("calibrate", _run_calibrate, lambda s: [f"calibration/{c.name}.json" for c in s.cameras],
@@ -179,12 +181,12 @@ STAGES: tuple[Stage, ...] = (
           ("rig", "marker", "platform", "alignment"), ("pipeline/align.py", "pipeline/platform_log.py") + _MODEL),
     Stage("reconstruct", _run_reconstruct, lambda s: ["angles.csv", "aligned.csv"], _log_files,
           ("calibrate", "track", "align"), ("session", "rig", "marker", "platform"),
-          ("pipeline/reconstruct.py", "pipeline/platform_log.py", "calibration/io.py") + _MODEL),
+          _RECONSTRUCT + ("pipeline/platform_log.py", "calibration/io.py") + _MODEL),
     Stage("fit", _run_fit, lambda s: ["fit.json", "simulation.csv"], _log_files, ("reconstruct", "align"),
           ("rig", "antiswing", "simulation", "fit", "platform"), ("pipeline/fit.py",) + _MODEL),
     Stage("error_budget", _run_error_budget, lambda s: ["error_budget.json"], _frame_files,
           ("calibrate", "track", "reconstruct", "fit"), ("session", "rig", "camera", "marker"),
-          ("pipeline/error_budget.py", "pipeline/synth", "pipeline/reconstruct.py") + _VISION + _MODEL,
+          ("pipeline/error_budget.py", "pipeline/synth") + _RECONSTRUCT + _VISION + _MODEL,
           essential=False),
     Stage("recording", _run_recording, lambda s: ["recording.rrd"], _frame_files,
           ("calibrate", "track", "reconstruct", "fit", "align"), ("session", "rig", "camera", "marker"),

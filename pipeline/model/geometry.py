@@ -83,3 +83,15 @@ def rig_points(A, q, L1, L2=None):
     if L2 is None:
         return M, np.full_like(M, np.nan)
     return M, M + L2 * swing_direction(q[..., 2], q[..., 3])
+
+
+def swing_direction_partials(theta, psi):
+    """Partial derivatives of u(theta, psi): (u_theta, u_psi), each (..., 3).
+
+    u_theta = [cos psi cos theta, 0, cos psi sin theta], u_psi = [-sin psi sin theta, cos psi, sin psi cos theta].
+    """
+    theta, psi = np.broadcast_arrays(np.asarray(theta, dtype=float), np.asarray(psi, dtype=float))
+    ct, st, cp, sp = np.cos(theta), np.sin(theta), np.cos(psi), np.sin(psi)
+    u_theta = np.stack([cp * ct, np.zeros_like(ct), cp * st], -1)
+    u_psi = np.stack([-sp * st, cp, sp * ct], -1)
+    return u_theta, u_psi
