@@ -371,6 +371,12 @@ def load_session(path: str | Path) -> Session:
     return _build(raw, folder, toml_path)
 
 
+def parse_session(raw: dict, folder: Path, toml_path: Path) -> Session:
+    """Validate an already-parsed session dict (e.g. the session part of a synthetic
+    scenario); relative paths resolve against ``folder``, errors name ``toml_path``."""
+    return _build(raw, folder, toml_path)
+
+
 def _sub(raw: dict, dotted: str):
     node = raw
     for part in dotted.split("."):

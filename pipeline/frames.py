@@ -1,0 +1,259 @@
+"""Camera frames from a PNG folder or a video file, with their times, decoded ahead.
+
+Frame counters and times follow the contract: in a folder, ``frame_NNNNNN.png`` carries
+the counter; in a video, decoded frame i is row i of the timestamps file (its ``frame``
+column is the counter). Without timestamps, t = counter * frame_interval_s. A dropped
+frame is a gap in the counter, never a shift of later indices.
+
+Images are yielded as stored (uint8 or uint16, (H, W) grey or (H, W, 3) BGR); consumers
+scale by the dtype's full range (see pipeline.track_detect). A frame that cannot be
+decoded, or has another size than expected (given, or the first frame's), yields
+``image=None`` with an error string and a logged warning; iteration never raises for it.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import re
+import threading
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from pipeline.errors import DataError
+from pipeline.session import Camera
+
+log = logging.getLogger(__name__)
+
+VIDEO_SUFFIXES = (".avi", ".mkv", ".mp4", ".mov")
+_FRAME_RE = re.compile(r"^frame_(\d+)\.png$")
+_AHEAD = 16  # frames decoded ahead of the consumer
+
+
+@dataclass(frozen=True)
+class Frame:
+    counter: int  # the camera's frame counter
+    t_s: float  # camera clock, middle of exposure
+    image: np.ndarray | None  # (H, W) or (H, W, 3), uint8/uint16; None when unreadable
+    error: str | None = None
+
+
+def _read_timestamps(path: Path) -> pd.DataFrame:
+    """timestamps.csv -> DataFrame(frame int, t_s float); DataError naming the file."""
+    try:
+        ts = pd.read_csv(path)
+    except (OSError, ValueError) as exc:
+        raise DataError(f"{path}: cannot read timestamps ({exc})") from None
+    for col in ("frame", "t_s"):
+        if col not in ts.columns:
+            raise DataError(f"{path}: missing column '{col}'")
+    ts = ts[["frame", "t_s"]]
+    if ts.isna().any().any() or not np.all(np.diff(ts["frame"].to_numpy()) > 0):
+        raise DataError(f"{path}: 'frame' must be increasing integers and 't_s' complete")
+    return pd.DataFrame({"frame": ts["frame"].astype(np.int64), "t_s": ts["t_s"].astype(float)})
+
+
+def _png_files(folder: Path) -> dict[int, Path]:
+    files = {}
+    for p in folder.iterdir():
+        m = _FRAME_RE.match(p.name)
+        if m:
+            files[int(m.group(1))] = p
+    return dict(sorted(files.items()))
+
+
+def _video_frame_count(path: Path) -> int:
+    cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
+    try:
+        if not cap.isOpened():
+            raise DataError(f"{path}: video cannot be opened")
+        return int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    finally:
+        cap.release()
+
+
+def _source_kind(camera: Camera) -> str:
+    src = camera.source
+    if src.is_dir():
+        return "png"
+    if src.suffix.lower() in VIDEO_SUFFIXES and src.is_file():
+        return "video"
+    raise DataError(f"camera '{camera.name}': {src}: neither a frame folder nor a video file")
+
+
+def frame_index(camera: Camera, frame_interval_s: float) -> pd.DataFrame:
+    """Counters and times of every frame, without decoding: DataFrame(frame, t_s).
+
+    For a video without timestamps the count is the container's (a truncated video then
+    yields fewer frames; iteration reports the shortfall).
+    """
+    kind = _source_kind(camera)
+    ts = _read_timestamps(camera.timestamps) if camera.timestamps is not None else None
+    if kind == "png":
+        counters = np.fromiter(_png_files(camera.source).keys(), dtype=np.int64)
+        if len(counters) == 0:
+            raise DataError(f"camera '{camera.name}': {camera.source}: no frame_NNNNNN.png files")
+        times = counters * frame_interval_s
+        if ts is not None:
+            t_map = pd.Series(ts["t_s"].to_numpy(), index=ts["frame"].to_numpy())
+            found = t_map.reindex(counters).to_numpy()
+            if np.isnan(found).any():
+                log.warning("%s: %d frames have no timestamp; using counter * frame_interval_s",
+                            camera.timestamps, int(np.isnan(found).sum()))
+            times = np.where(np.isnan(found), times, found)
+        return pd.DataFrame({"frame": counters, "t_s": times})
+    if ts is not None:
+        return ts.reset_index(drop=True)
+    n = _video_frame_count(camera.source)
+    counters = np.arange(n, dtype=np.int64)
+    return pd.DataFrame({"frame": counters, "t_s": counters * frame_interval_s})
+
+
+def _decode_png(path: Path) -> tuple[np.ndarray | None, str | None]:
+    try:
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    except cv2.error as exc:  # some corrupt files raise instead of returning None
+        return None, f"{path.name}: cannot decode ({exc})"
+    if image is None:
+        return None, f"{path.name}: missing, truncated or not a PNG"
+    return image, None
+
+
+class FrameSource:
+    """Iterable of :class:`Frame` in counter order; decodes ahead on background threads."""
+
+    def __init__(self, camera: Camera, frame_interval_s: float, image_size: tuple[int, int] | None = None,
+                 workers: int = 2):
+        self.camera = camera
+        self.kind = _source_kind(camera)
+        self.index = frame_index(camera, frame_interval_s)
+        self.workers = workers
+        self._size = None if image_size is None else tuple(image_size)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """(width, height): as given, else that of the first readable frame."""
+        if self._size is None:
+            for frame in self:
+                if frame.image is not None:
+                    break
+            if self._size is None:
+                raise DataError(f"camera '{self.camera.name}': {self.camera.source}: no readable frame")
+        return self._size
+
+    def _checked(self, counter: int, t_s: float, image, error) -> Frame:
+        """Enforce one image size per camera; warn about every bad frame."""
+        if image is not None:
+            size = (image.shape[1], image.shape[0])
+            if self._size is None:
+                self._size = size
+            elif size != self._size:
+                error = f"size {size[0]}x{size[1]} differs from {self._size[0]}x{self._size[1]}"
+                image = None
+        if error is not None:
+            log.warning("camera '%s': frame %d: %s", self.camera.name, counter, error)
+        return Frame(counter, t_s, image, error)
+
+    def __iter__(self) -> Iterator[Frame]:
+        rows = zip(self.index["frame"].tolist(), self.index["t_s"].tolist())
+        if self.kind == "png":
+            yield from self._iter_png(rows)
+        else:
+            yield from self._iter_video(rows)
+
+    def _iter_png(self, rows) -> Iterator[Frame]:
+        files = _png_files(self.camera.source)
+        with ThreadPoolExecutor(max_workers=self.workers) as pool:
+            pending: deque = deque()
+            rows = iter(rows)
+            for counter, t in rows:
+                pending.append((counter, t, pool.submit(_decode_png, files[counter])))
+                if len(pending) >= _AHEAD:
+                    break
+            while pending:
+                counter, t, fut = pending.popleft()
+                nxt = next(rows, None)
+                if nxt is not None:
+                    pending.append((*nxt, pool.submit(_decode_png, files[nxt[0]])))
+                yield self._checked(counter, t, *fut.result())
+
+    def _iter_video(self, rows) -> Iterator[Frame]:
+        q: queue.Queue = queue.Queue(maxsize=_AHEAD)
+        stop = threading.Event()
+        thread = threading.Thread(target=_video_reader, args=(self.camera.source, q, stop), daemon=True)
+        thread.start()
+        try:
+            decoded_all = True
+            for counter, t in rows:
+                image = q.get() if decoded_all else None
+                if image is None and decoded_all:
+                    decoded_all = False
+                    log.warning("camera '%s': %s: video ends before frame %d (listed in the index)",
+                                self.camera.name, self.camera.source.name, counter)
+                if image is None:
+                    yield Frame(counter, t, None, "not decoded: video ended early")
+                    continue
+                yield self._checked(counter, t, image, None)
+        finally:
+            stop.set()
+            thread.join()
+
+
+_GREY_FORMATS = (b"Y800", b"GREY", b"Y16 ", b"Y1\x00\x10")  # FourCCs of grey pixel formats
+
+
+def _open_video(path: Path) -> cv2.VideoCapture:
+    """A capture that returns (H, W) grey for grey videos and (H, W, 3) BGR otherwise.
+
+    CONVERT_RGB=0 keeps grey videos grey (no 3x copy), but on colour formats it returns
+    the luma plane only, so it is chosen from the codec's pixel format.
+    """
+    cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
+    fourcc = int(cap.get(cv2.CAP_PROP_CODEC_PIXEL_FORMAT)).to_bytes(4, "little")
+    if fourcc in _GREY_FORMATS:
+        cap.release()
+        cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG, [cv2.CAP_PROP_CONVERT_RGB, 0])
+    return cap
+
+
+def _put(q: queue.Queue, item, stop: threading.Event) -> bool:
+    while not stop.is_set():
+        try:
+            q.put(item, timeout=0.1)
+            return True
+        except queue.Full:
+            continue
+    return False
+
+
+def _video_reader(path: Path, q: queue.Queue, stop: threading.Event) -> None:
+    """Decode a video sequentially into ``q`` (one thread: a capture is sequential); None ends it."""
+    cap = _open_video(path)
+    try:
+        while not stop.is_set():
+            ok, image = cap.read()
+            if not ok or not _put(q, image, stop):
+                break
+    finally:
+        cap.release()
+        _put(q, None, stop)
+
+
+def open_frames(camera: Camera, frame_interval_s: float,
+                image_size: tuple[int, int] | None = None) -> FrameSource:
+    """The frames of one camera (see module docstring); DataError when the source is unusable.
+
+    image_size (width, height), e.g. the calibration's: frames of another size are bad
+    frames; without it, the first readable frame sets the size.
+    """
+    return FrameSource(camera, frame_interval_s, image_size)

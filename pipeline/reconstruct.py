@@ -1,0 +1,172 @@
+"""Reconstruction: tracked marker pixels -> the four swing angles (angles.csv, aligned.csv).
+
+An unscented Kalman filter over the angles and their rates (plus the suspension point's
+offset when a pivot marker moves and no platform log says how), measured through the full
+calibrated projection of every camera, one camera frame at a time at its own time stamp;
+then an RTS smoother. docs/reconstruction.md has the model, the choices and the checks.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from calibration.io import CameraCalibration
+from pipeline.errors import StageError
+from pipeline.model.geometry import rig_points
+from pipeline.platform_log import PlatformLog
+from pipeline.reconstruct_inputs import (PlatformPose, Timeline, build_timeline, measurement_rows,
+                                         pixel_noise_guess, usable_alignment)
+from pipeline.session import ANGLES, Session
+from pipeline.ukf_filter import FilterSetup, run_filter, smooth, tune_noise
+from pipeline.ukf_model import ROLES, MarkerProjector, StateLayout, initial_angles, on_upper_branch
+
+log = logging.getLogger(__name__)
+
+ANGLE_COLUMNS = [f"{a}_deg" for a in ANGLES]
+STD_COLUMNS = [f"{a}_std_deg" for a in ANGLES]
+COLUMNS = ["t_s", *ANGLE_COLUMNS, *STD_COLUMNS, "status"]
+
+Q_PIVOT = 0.05  # m^2/s^3, white acceleration of A: sea-state 6 roll moves a 2.2 m boom tip by ~0.3 m²/s² rms
+TUNE_EVENTS = 200  # events used to tune the noise (about 3 s of two cameras)
+BURN_IN_EVENTS = 30  # events after the start left out of the likelihood (initial transient)
+P0_ANGLE_STD = np.radians([2.0, 60.0, 600.0])  # prior std of the angles (rad), rates, accelerations
+P0_PIVOT_STD = (0.3, 0.2, 1.0)  # and of dA (m; the platform can move A by tens of cm), its rate (m/s), acceleration (m/s^2)
+
+
+@dataclass
+class Reconstruction:
+    """Results on the grid of N nominal frame times.
+
+    angles / aligned: the contract's DataFrames; t_s (N,); state (N, n) smoothed state
+    (layout in ``layout``), state_std (N, n); A, M, K (N, 3) suspension point, hook and
+    payload centres in W (K NaN without a payload); info: tuned noise and counts.
+    """
+
+    angles: pd.DataFrame
+    aligned: pd.DataFrame
+    t_s: np.ndarray
+    state: np.ndarray
+    state_std: np.ndarray
+    layout: StateLayout
+    A: np.ndarray
+    M: np.ndarray
+    K: np.ndarray
+    info: dict = field(default_factory=dict)
+
+
+def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, CameraCalibration],
+                platform_log: PlatformLog | None = None, alignment: dict | None = None,
+                sphere_correction: bool = True) -> Reconstruction:
+    """Tracks (tracks.csv columns) -> smoothed angles with 1-sigma std on the nominal frame grid.
+
+    A(t): from the platform log at t_platform = offset_s + (1 + drift_ppm 1e-6) t when a
+    log and a numeric alignment are given; else fixed at rig.suspension_point_m, with a
+    filtered offset when a pivot marker is tracked.
+    """
+    rig = session.rig
+    cameras = list(calibrations)
+    align = usable_alignment(platform_log, alignment)
+    pose = PlatformPose(platform_log, *align) if align else None
+    has_pivot = session.marker("pivot") is not None and pose is None
+    rows = measurement_rows(session, tracks, cameras, use_pivot=has_pivot)
+    if not (rows["role"] == 0).any():
+        raise StageError("tracks.csv: no usable hook measurement (status ok) in any calibrated camera")
+    has_payload = rig.is_double and (rows["role"] == 1).any()
+    has_pivot = has_pivot and bool((rows["role"] == 2).any())
+    layout = StateLayout(4 if has_payload else 2, has_pivot)
+    timeline = build_timeline(rows, tracks["frame"].to_numpy(), session.frame_interval_s)
+    A_S = np.asarray(rig.suspension_point_m, float)
+    A_nom = pose.suspension_point(A_S, timeline.times) if pose else np.tile(A_S, (len(timeline.times), 1))
+
+    radii = np.zeros(len(ROLES))
+    for m in session.markers:
+        if m.role in ROLES:
+            radii[ROLES.index(m.role)] = m.radius_m
+    h = MarkerProjector([calibrations[c] for c in cameras], layout, rig.main_cable_m,
+                        rig.link_cable_m if has_payload else None, radii, sphere_correction)
+    def start_from(g):
+        return _initial_state(g, calibrations[cameras[g.cam]], A_nom[g.event], layout, rig)
+
+    x0, P0 = start_from(next(g for g in timeline.groups if 0 in g.roles))
+    setup = FilterSetup(timeline.times, timeline.groups_at, A_nom, h, layout, x0, P0,
+                        pixel_noise_guess(rows, len(cameras)), reinit=start_from,
+                        wrong_branch=_branch_check(h, calibrations[cameras[0]], A_nom) if len(cameras) == 1 else None)
+    q_angle, c = tune_noise(setup, Q_PIVOT, min(TUNE_EVENTS, len(timeline.times)), BURN_IN_EVENTS)
+    setup.sigma_px = setup.sigma_px * np.sqrt(c)
+    run = run_filter(setup, q_angle * c, Q_PIVOT * c)
+    xs, Ps = smooth(run)
+    info = {"q_angle_rad2_s3": q_angle * c, "sigma_px": dict(zip(cameras, setup.sigma_px.tolist())),
+            "n_used": run.n_used, "n_gated": run.n_gated, "n_reinit": run.n_reinit, "layout": layout}
+    log.info("reconstruct: %d marker measurements used, %d gated as outliers, %d restarts; sigma_px %s",
+             run.n_used, run.n_gated, run.n_reinit, ", ".join(f"{k} {v:.3f}" for k, v in info["sigma_px"].items()))
+    return _results(timeline, run, xs, Ps, A_nom, layout, rig, has_payload, pose, info)
+
+
+BRANCH_SEPARATION_M = 0.05  # closer branches are within the filter's reach: no check
+
+
+def _branch_check(h: MarkerProjector, cal: CameraCalibration, A_nom: np.ndarray):
+    """(Group, x) -> True when x puts the hook on the upper intersection of its pixel's ray (one camera).
+
+    A_nom (E, 3): nominal suspension point per event."""
+    def wrong(g, x):
+        if 0 not in g.roles:
+            return False
+        M, _, A = h.points(x[None], A_nom[g.event])[0]
+        uv = g.z.reshape(-1, 2)[list(g.roles).index(0)]
+        return on_upper_branch(cal, uv, A, h.L1, M, BRANCH_SEPARATION_M)
+    return wrong
+
+
+def _initial_state(g, cal: CameraCalibration, A: np.ndarray, layout: StateLayout, rig):
+    """x0 (n,), P0 (n, n) from one camera frame g that saw the hook, by ray casting (rates 0)."""
+    uv = g.z.reshape(-1, 2)
+    roles = list(g.roles)
+    q, spread = initial_angles(cal, uv[roles.index(0)], uv[roles.index(1)] if 1 in roles else None, A,
+                               rig.main_cable_m, rig.link_cable_m)
+    x0 = np.zeros(layout.n)
+    x0[layout.angles] = q[: layout.n_angles]
+    std = np.zeros(layout.n)
+    for d in range(layout.order):  # prior std of each derivative: a pendulum of unknown phase
+        std[layout.block(d)][layout.angles] = P0_ANGLE_STD[d]
+        std[layout.block(d)][layout.offset] = P0_PIVOT_STD[d]
+    # a camera nearly level with a marker leaves its depth ambiguous: cover the other branch
+    std[layout.angles] = np.hypot(std[layout.angles], 0.5 * spread[: layout.n_angles])
+    return x0, np.diag(std**2)
+
+
+def _results(timeline: Timeline, run, xs, Ps, A_nom, layout: StateLayout, rig, has_payload, pose, info):
+    """Grid-row DataFrames and world-frame arrays from the smoothed states."""
+    e = timeline.grid_event
+    x, std = xs[e], np.sqrt(np.einsum("nii->ni", Ps[e]))
+    q = np.full((len(e), 4), np.nan)
+    q_std = np.full((len(e), 4), np.nan)
+    q[:, : layout.n_angles] = x[:, layout.angles]
+    q_std[:, : layout.n_angles] = std[:, layout.angles]
+    A = A_nom[e] + (x[:, layout.offset] if layout.pivot else 0.0)
+    M, K = rig_points(A, np.nan_to_num(q), rig.main_cable_m, rig.link_cable_m if has_payload else None)
+    angles = pd.DataFrame(np.column_stack([timeline.grid_t, np.degrees(q), np.degrees(q_std)]),
+                          columns=COLUMNS[:-1])
+    angles["status"] = np.where(_measured_frames(timeline, run), "measured", "bridged")
+    aligned = angles.copy()
+    roll_pitch = np.degrees(pose(timeline.grid_t)[:, :2]) if pose else np.zeros((len(e), 2))
+    aligned["roll_deg"], aligned["pitch_deg"] = roll_pitch[:, 0], roll_pitch[:, 1]
+    n_bridged = int((angles["status"] == "bridged").sum())
+    log.info("reconstruct: %d frame times, %d bridged", len(angles), n_bridged)
+    info["n_bridged"] = n_bridged
+    return Reconstruction(angles, aligned, timeline.grid_t, x, std, layout, A, M, K, info)
+
+
+def _measured_frames(timeline: Timeline, run) -> np.ndarray:
+    """(N,) bool: some camera frame with this counter had a hook or payload marker that passed the gate."""
+    seen = np.zeros(len(timeline.grid_frames), bool)
+    k0 = timeline.grid_frames[0]
+    for g in timeline.groups:
+        ok = run.accepted.get(g.index)
+        if ok is not None and (ok & (g.roles < 2)).any():
+            seen[g.frame - k0] = True
+    return seen

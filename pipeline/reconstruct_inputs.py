@@ -1,0 +1,136 @@
+"""Inputs of the reconstruction filter: measurement groups, the event timeline, A(t), pixel noise.
+
+Kept apart from pipeline/reconstruct.py, which runs the filter and formats its outputs.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+from scipy.interpolate import CubicSpline
+
+from pipeline.model.geometry import ship_to_world
+from pipeline.platform_log import PlatformLog, platform_time
+from pipeline.session import Session
+from pipeline.ukf_filter import Group
+from pipeline.ukf_model import ROLES
+
+log = logging.getLogger(__name__)
+
+_TIME_DECIMALS = 7  # measurement and grid times closer than 0.1 us are one filter event
+
+
+@dataclass
+class Timeline:
+    """Filter events: times (E,) s; groups_at (E lists); grid_event (N,) event of each grid row."""
+
+    times: np.ndarray
+    groups_at: list
+    groups: list
+    grid_frames: np.ndarray  # (N,) frame counters k
+    grid_t: np.ndarray  # (N,) k * frame_interval_s
+    grid_event: np.ndarray  # (N,)
+
+
+def measurement_rows(session: Session, tracks: pd.DataFrame, cameras: list[str], use_pivot: bool) -> pd.DataFrame:
+    """Usable track rows with integer ``role`` and ``cam`` columns, sorted by time.
+
+    Only status ok, finite pixels, calibrated cameras and the hook/payload (and pivot when
+    ``use_pivot``) markers; platform markers are the alignment stage's business.
+    """
+    roles = {m.name: ROLES.index(m.role) for m in session.markers
+             if m.role in ("hook", "payload") or (use_pivot and m.role == "pivot")}
+    rows = tracks[(tracks["status"] == "ok") & tracks["marker"].isin(list(roles))
+                  & tracks["camera"].isin(cameras)].copy()
+    rows = rows[np.isfinite(rows[["u_px", "v_px", "t_s"]].to_numpy(float)).all(axis=1)]
+    unknown = sorted(set(tracks["camera"]) - set(cameras))
+    if unknown:
+        log.warning("tracks from cameras without calibration ignored: %s", ", ".join(map(str, unknown)))
+    rows["role"] = rows["marker"].map(roles).astype(int)
+    rows["cam"] = rows["camera"].map({c: i for i, c in enumerate(cameras)}).astype(int)
+    return rows.sort_values(["t_s", "cam", "frame", "role"], kind="stable").reset_index(drop=True)
+
+
+def build_timeline(rows: pd.DataFrame, all_frames: np.ndarray, frame_interval_s: float) -> Timeline:
+    """Union of measurement times and grid times k * frame_interval_s as filter events.
+
+    rows: from :func:`measurement_rows`; all_frames: every frame counter in tracks.csv.
+    One Group per (camera, frame); groups at the same time are applied one after another.
+    """
+    k = np.arange(int(all_frames.min()), int(all_frames.max()) + 1)
+    grid_t = k * frame_interval_s
+    t, cam, frame = (rows[c].to_numpy() for c in ("t_s", "cam", "frame"))
+    new = np.ones(len(rows), bool)
+    new[1:] = (cam[1:] != cam[:-1]) | (frame[1:] != frame[:-1]) | (t[1:] != t[:-1])
+    starts = np.flatnonzero(new)
+    ends = np.append(starts[1:], len(rows))
+    times, inverse = np.unique(np.round(np.concatenate([t[starts], grid_t]), _TIME_DECIMALS), return_inverse=True)
+    group_event, grid_event = inverse[: len(starts)], inverse[len(starts):]
+    uv = rows[["u_px", "v_px"]].to_numpy(float)
+    role = rows["role"].to_numpy()
+    groups_at = [[] for _ in times]
+    groups = []
+    for i, (a, b, e) in enumerate(zip(starts, ends, group_event)):
+        g = Group(i, int(e), int(cam[a]), int(frame[a]), role[a:b], uv[a:b].ravel())
+        groups.append(g)
+        groups_at[e].append(g)
+    return Timeline(times, groups_at, groups, k, grid_t, grid_event)
+
+
+def pixel_noise_guess(rows: pd.DataFrame, n_cameras: int, default_px: float = 0.5) -> np.ndarray:
+    """Robust pixel-noise sigma (n_cameras,) from 4th differences of each marker's track.
+
+    Over runs of consecutive frame counters, the 4th difference of white noise has
+    sigma sqrt(70) sigma_px while a smooth swing (0.5-1.5 Hz at 30 fps) contributes a few
+    hundredths of a pixel; the MAD ignores outliers. The filter then refines the scale.
+    """
+    sigma = np.full(n_cameras, default_px)
+    for cam, sub in rows.groupby("cam"):
+        d4 = []
+        for _, m in sub.groupby("role"):
+            f = m["frame"].to_numpy()
+            uv = m[["u_px", "v_px"]].to_numpy(float)
+            if len(f) > 4:
+                consecutive = (f[4:] - f[:-4]) == 4  # counters increase, so no gap inside the window
+                d4.append(np.diff(uv, n=4, axis=0)[consecutive].ravel())
+        d4 = np.concatenate(d4) if d4 else np.zeros(0)
+        if d4.size >= 20:
+            sigma[cam] = max(1.4826 * np.median(np.abs(d4 - np.median(d4))) / np.sqrt(70.0), 0.02)
+    return sigma
+
+
+def usable_alignment(platform_log: PlatformLog | None, alignment: dict | None) -> tuple[float, float] | None:
+    """(offset_s, drift_ppm) when both a log and a numeric alignment are given, else None."""
+    if platform_log is None or not alignment or alignment.get("method") == "none":
+        return None
+    offset, drift = alignment.get("offset_s"), alignment.get("drift_ppm")
+    if offset is None or not np.isfinite(offset):
+        return None
+    return float(offset), float(drift) if drift is not None and np.isfinite(drift) else 0.0
+
+
+class PlatformPose:
+    """The platform log as smooth functions of camera time (cubic splines of each channel)."""
+
+    def __init__(self, platform_log: PlatformLog, offset_s: float, drift_ppm: float):
+        self.log, self.offset_s, self.drift_ppm = platform_log, offset_s, drift_ppm
+        channels = np.column_stack([platform_log.roll, platform_log.pitch, platform_log.yaw, platform_log.translation])
+        self.spline = CubicSpline(platform_log.t_s, channels, axis=0)
+
+    def __call__(self, t_camera: np.ndarray) -> np.ndarray:
+        """Camera times (N,) -> (N, 6) roll, pitch, yaw (rad), surge, sway, heave (m)."""
+        tp = platform_time(t_camera, self.offset_s, self.drift_ppm)
+        outside = (tp < self.log.t_s[0]) | (tp > self.log.t_s[-1])
+        if outside.any():
+            log.warning("%d of %d times map outside the platform log; its end values are held",
+                        int(outside.sum()), len(tp))
+        return self.spline(np.clip(tp, self.log.t_s[0], self.log.t_s[-1]))
+
+    def suspension_point(self, A_S: np.ndarray, t_camera: np.ndarray) -> np.ndarray:
+        """A(t) (N, 3) in W for the ship-frame point A_S (3,)."""
+        pose = self(t_camera)
+        A = ship_to_world(A_S, pose[:, 0], pose[:, 1], pose[:, 2], pose[:, 3:6])
+        return A.reshape(-1, 3)

@@ -1,0 +1,189 @@
+"""tracks.csv: every marker in every camera and frame, with a sub-pixel centre and a status.
+
+Per camera and frame each marker is searched in a box around its prediction: a
+constant-velocity extrapolation of its last two accepted centres (in time, so dropped
+frames are handled), or its last centre while briefly lost, or, when never seen or lost
+for LOST_FRAMES frames, the whole image region the rig's geometry allows
+(pipeline.track_identify). Large boxes are searched on a downsampled image first and
+refined at full resolution. Blobs that are too thin (cables), of the wrong size, or too
+far from the marker they hang on are ``rejected``; look-alikes are assigned jointly.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from calibration.io import CameraCalibration
+from pipeline.errors import DataError
+from pipeline.frames import Frame, open_frames
+from pipeline.session import Session
+from pipeline.track_detect import Blob, bright_score, color_reference, color_score, crop, find_blobs
+from pipeline.track_identify import (MarkerPrior, assign, blob_problem, blob_quality, cable_limits,
+                                     cable_violations, marker_priors)
+
+log = logging.getLogger(__name__)
+
+COLUMNS = ["frame", "t_s", "camera", "marker", "u_px", "v_px", "quality", "status"]
+LOST_FRAMES = 5
+COARSE_PX = 160_000  # boxes with more pixels are searched downsampled first
+
+
+@dataclass
+class _State:
+    history: deque = field(default_factory=lambda: deque(maxlen=2))  # (t_s, uv (2,))
+    lost: int = 0
+
+
+def _scorer(prior: MarkerPrior):
+    """Score function ROI -> (h, w) float32 for this marker's appearance."""
+    if prior.marker.appearance == "bright":
+        return bright_score
+    direction, rel = color_reference(prior.marker.bgr)
+    return lambda roi: color_score(roi, direction, rel)
+
+
+class CameraTracker:
+    """Tracks all markers of a session in one camera, frame by frame."""
+
+    def __init__(self, session: Session, cal: CameraCalibration):
+        self.camera = cal.camera
+        self.priors = marker_priors(session, cal)
+        self.limits = cable_limits(session, cal, self.priors)
+        self.states = {name: _State() for name in self.priors}
+        self.scorers = {name: _scorer(p) for name, p in self.priors.items()}
+        self.groups: dict[tuple, list[str]] = {}
+        for name, prior in self.priors.items():
+            self.groups.setdefault(prior.group, []).append(name)
+        self._warned_grey = False
+
+    def predict(self, name: str, t_s: float) -> tuple[np.ndarray, float, tuple[int, int, int, int]]:
+        """Prediction (2,) px, reach (px) and search box (x0, y0, x1, y1) for one marker."""
+        prior, state = self.priors[name], self.states[name]
+        r = prior.radius_px
+        if not state.history:
+            x0, y0, x1, y1 = prior.region
+            return prior.expected_uv, math.hypot(x1 - x0, y1 - y0), prior.region
+        t1, p1 = state.history[-1]
+        if len(state.history) == 2 and state.lost == 0:
+            t0, p0 = state.history[0]
+            v = (p1 - p0) / max(t1 - t0, 1e-9)
+            pred = p1 + v * (t_s - t1)
+            reach = 2 * r + 0.5 * float(np.linalg.norm(v)) * (t_s - t1) + 6
+        else:
+            pred, reach = p1, 6 * r + 20 * (1 + state.lost)
+        half = reach + 2 * r
+        box = (int(pred[0] - half), int(pred[1] - half), int(pred[0] + half) + 1, int(pred[1] + half) + 1)
+        reg = prior.region
+        box = (max(box[0], reg[0]), max(box[1], reg[1]), min(box[2], reg[2]), min(box[3], reg[3]))
+        return pred, reach, box
+
+    def _detect(self, image: np.ndarray, box, name: str) -> list[Blob]:
+        roi, off = crop(image, box)
+        if roi.size == 0:
+            return []
+        score_fn, r = self.scorers[name], self.priors[name].radius_px
+        min_area = max(3.0, 0.05 * np.pi * r * r)
+        pixels = roi.shape[0] * roi.shape[1]
+        if pixels <= COARSE_PX:
+            return find_blobs(score_fn(roi), off, min_area)
+        k = math.ceil(math.sqrt(pixels / COARSE_PX))
+        small = cv2.resize(roi, (roi.shape[1] // k, roi.shape[0] // k), interpolation=cv2.INTER_AREA)
+        blobs = []
+        for coarse in find_blobs(score_fn(small), (0, 0), max(1.0, min_area / (k * k))):
+            cu, cv_, half = off[0] + (coarse.u + 0.5) * k, off[1] + (coarse.v + 0.5) * k, 3 * coarse.radius * k + 4
+            sub, sub_off = crop(image, (int(cu - half), int(cv_ - half), int(cu + half) + 1, int(cv_ + half) + 1))
+            fine = find_blobs(score_fn(sub), sub_off, min_area)
+            if fine:
+                blobs.append(max(fine, key=lambda b: b.area))
+        return blobs
+
+    def process(self, frame: Frame) -> list[tuple]:
+        """Rows (frame, t_s, camera, marker, u, v, quality, status) for one frame."""
+        results: dict[str, tuple] = {}
+        if frame.image is None:
+            results = {name: (np.nan, np.nan, 0.0, "missing") for name in self.priors}
+        else:
+            for names in self.groups.values():
+                results.update(self._process_group(frame, names))
+        self._check_cables(results)
+        self._update(frame.t_s, results)
+        return [(frame.counter, frame.t_s, self.camera, name, *results[name]) for name in self.priors]
+
+    def _process_group(self, frame: Frame, names: list[str]) -> dict[str, tuple]:
+        image = frame.image
+        if image.ndim == 2 and self.priors[names[0]].marker.appearance == "color":
+            if not self._warned_grey:
+                log.warning("camera '%s': grey frames: colour markers cannot be seen", self.camera)
+                self._warned_grey = True
+            return {name: (np.nan, np.nan, 0.0, "missing") for name in names}
+        preds, reach, good, bad = {}, {}, [], []
+        for name in names:
+            preds[name], reach[name], box = self.predict(name, frame.t_s)
+            for blob in self._detect(image, box, name):
+                if any(abs(blob.u - b.u) < 1 and abs(blob.v - b.v) < 1 for b, _ in good + bad):
+                    continue  # the same blob seen from two markers' boxes
+                problem = blob_problem(blob, self.priors[name])
+                (bad if problem else good).append((blob, problem))
+        chosen = assign(names, [b for b, _ in good], preds, reach)
+        out = {}
+        for name in names:
+            if name in chosen:
+                blob = good[chosen[name]][0]
+                out[name] = (blob.u, blob.v, blob_quality(blob, self.priors[name]), "ok")
+                continue
+            near = [(b, p) for b, p in bad if np.hypot(b.u - preds[name][0], b.v - preds[name][1]) <= reach[name]]
+            if near:
+                blob, problem = min(near, key=lambda bp: np.hypot(bp[0].u - preds[name][0], bp[0].v - preds[name][1]))
+                log.debug("camera '%s' frame %d marker '%s': rejected, %s", self.camera, frame.counter, name, problem)
+                out[name] = (blob.u, blob.v, blob_quality(blob, self.priors[name]), "rejected")
+            else:
+                out[name] = (np.nan, np.nan, 0.0, "missing")
+        return out
+
+    def _check_cables(self, results: dict[str, tuple]) -> None:
+        ok = {n: np.array(r[:2]) for n, r in results.items() if r[3] == "ok"}
+        for name in cable_violations(ok, self.limits):
+            u, v, q, _ = results[name]
+            results[name] = (u, v, q, "rejected")
+
+    def _update(self, t_s: float, results: dict[str, tuple]) -> None:
+        for name, (u, v, _, status) in results.items():
+            state = self.states[name]
+            if status == "ok":
+                state.history.append((t_s, np.array([u, v])))
+                state.lost = 0
+            else:
+                state.lost += 1
+                if state.lost > LOST_FRAMES:
+                    state.history.clear()
+
+
+def track_camera(session: Session, camera, cal: CameraCalibration) -> pd.DataFrame:
+    """tracks.csv rows of one camera (DataFrame with COLUMNS)."""
+    source = open_frames(camera, session.frame_interval_s, image_size=cal.image_size)
+    tracker = CameraTracker(session, cal)
+    rows = []
+    for frame in tqdm(source, desc=f"track {camera.name}", total=len(source), unit="frame", leave=False):
+        rows.extend(tracker.process(frame))
+    return pd.DataFrame(rows, columns=COLUMNS)
+
+
+def track_session(session: Session, calibrations: dict[str, CameraCalibration]) -> pd.DataFrame:
+    """tracks.csv for all cameras: one row per camera x marker x frame (see the contract)."""
+    parts = []
+    for camera in session.cameras:
+        if camera.name not in calibrations:
+            raise DataError(f"camera '{camera.name}': no calibration given to the tracker")
+        parts.append(track_camera(session, camera, calibrations[camera.name]))
+        counts = parts[-1]["status"].value_counts().to_dict()
+        log.info("camera '%s': %s", camera.name, ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
+    tracks = pd.concat(parts, ignore_index=True)
+    return tracks.astype({"frame": np.int64, "t_s": float, "u_px": float, "v_px": float, "quality": float})

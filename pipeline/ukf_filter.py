@@ -1,0 +1,216 @@
+"""A vectorized unscented Kalman filter with innovation gating, its RTS smoother, and Q tuning.
+
+filterpy's ``UnscentedKalmanFilter`` calls hx once per sigma point (~400 us a step); here
+the same textbook steps use filterpy's ``MerweScaledSigmaPoints`` and
+``unscented_transform`` with an hx that takes all sigma points at once (one
+``cv2.projectPoints`` call per camera frame). The process model is linear (constant
+velocity), so its unscented transform is exactly x = F x, P = F P F' + Q, and the
+unscented RTS smoother reduces to the linear one: filterpy's ``rts_smoother`` with a
+per-step F and Q (one per time step dt).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from filterpy.kalman import MerweScaledSigmaPoints, rts_smoother, unscented_transform
+from scipy.optimize import minimize_scalar
+
+from pipeline.ukf_model import StateLayout, process_noise, transition
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Group:
+    """One camera frame's measurements: roles (k,) indices into ROLES, z (2k,) pixels."""
+
+    index: int  # position in the list of all groups
+    event: int  # index into FilterSetup.times
+    cam: int
+    frame: int
+    roles: np.ndarray
+    z: np.ndarray
+
+
+@dataclass
+class FilterSetup:
+    """Everything a filter pass needs except the noise levels being tuned.
+
+    times (E,) s, increasing; groups_at: E lists of Group; A_nom (E, 3) nominal suspension
+    point per event; h(sigmas (S, n), A (3,), cam, roles) -> (S, 2k); sigma_px (n_cam,)
+    pixel noise per camera; gate_chi2: per-marker (2 dof) Mahalanobis gate.
+    """
+
+    times: np.ndarray
+    groups_at: list
+    A_nom: np.ndarray
+    h: Callable
+    layout: StateLayout
+    x0: np.ndarray
+    P0: np.ndarray
+    sigma_px: np.ndarray
+    gate_chi2: float = 18.42  # chi-square 2 dof, P = 1e-4 of rejecting a good marker
+    reinit: Callable | None = None  # Group -> (x, P): restart from that frame's pixels (ray casting)
+    lost_after: int = 8  # consecutive camera frames with every marker gated = lost
+    reinit_gap_s: float = 0.5  # no marker accepted for this long (a gap) restarts too
+    wrong_branch: Callable | None = None  # (Group, x) -> True when x is on the mirror branch of that frame's rays
+
+    def __post_init__(self):
+        n = self.layout.n
+        # alpha = 1, kappa = 0: sigma points at sqrt(n) sigma, no negative mean weight
+        self.points = MerweScaledSigmaPoints(n, alpha=1.0, beta=2.0, kappa=0.0,
+                                             sqrt_method=lambda A: np.linalg.cholesky(A).T)
+
+
+@dataclass
+class FilterRun:
+    """A filter pass: posteriors x (E, n), P (E, n, n); transitions Fs, Qs (E, n, n), Fs[e]: e -> e+1.
+
+    accepted: Group.index -> a bool (k,) mask of the markers that passed the gate; the
+    likelihood terms (truncated NIS sum, log det S sum, dof) are over events >= burn_in.
+    """
+
+    x: np.ndarray
+    P: np.ndarray
+    Fs: np.ndarray
+    Qs: np.ndarray
+    accepted: dict
+    nis: float = 0.0
+    logdet: float = 0.0
+    dof: int = 0
+    n_gated: int = 0
+    n_used: int = 0
+    n_reinit: int = 0
+
+    def neg2_profile_loglik(self) -> float:
+        """-2 log L with R, Q scaled by the ML factor c = NIS / dof (concentrated likelihood)."""
+        return self.logdet + self.dof * np.log(self.nis / self.dof) + self.dof
+
+
+def run_filter(setup: FilterSetup, q_angle: float, q_pivot: float, stop: int | None = None,
+               burn_in: int = 0) -> FilterRun:
+    """Forward pass over events [0, stop): predict with the real dt, then update per camera frame."""
+    E = len(setup.times) if stop is None else stop
+    n = setup.layout.n
+    run = FilterRun(np.zeros((E, n)), np.zeros((E, n, n)), np.zeros((E, n, n)), np.zeros((E, n, n)), {})
+    x, P = setup.x0.copy(), setup.P0.copy()
+    model = _transition_cache(setup.layout, q_angle, q_pivot)
+    lost, last_ok = 0, setup.times[0]
+    for e in range(E):
+        if e > 0:
+            F, Q = run.Fs[e - 1], run.Qs[e - 1] = model(setup.times[e] - setup.times[e - 1])
+            x = F @ x  # x = F x
+            P = F @ P @ F.T + Q  # P = F P F' + Q
+        for g in setup.groups_at[e]:
+            # after a long gap the sigma points would spread over tens of degrees, where the
+            # unscented transform no longer approximates the projection: restart from the pixels
+            # (the smoother still bridges the gap from both sides). A time criterion, not a std
+            # one: an angle a single camera barely sees keeps a wide std legitimately.
+            x, P = _restart_if(setup.times[e] - last_ok > setup.reinit_gap_s, setup, g, x, P, run)
+            x, P = _update(setup, x, P, g, run, e >= burn_in)
+            if run.accepted[g.index].any():
+                lost, last_ok = 0, setup.times[e]
+            else:
+                lost += 1
+            # every marker gated for a while: the state is on a wrong branch, restart from the pixels
+            x, P = _restart_if(lost >= setup.lost_after, setup, g, x, P, run)
+            lost = 0 if lost >= setup.lost_after else lost
+            # one camera cannot tell a marker from its mirror image across the line of sight, where
+            # the two branches meet the filter may cross over: restart on the lower branch
+            x, P = _restart_if(setup.wrong_branch is not None and setup.wrong_branch(g, x), setup, g, x, P, run)
+        run.x[e], run.P[e] = x, P
+    run.Fs[E - 1], run.Qs[E - 1] = np.eye(n), np.zeros((n, n))
+    return run
+
+
+def _restart_if(condition: bool, setup: FilterSetup, g: Group, x, P, run: FilterRun):
+    """(x, P) restarted from group g's pixels (setup.reinit) when ``condition``, else unchanged."""
+    if not condition or setup.reinit is None:
+        return x, P
+    run.n_reinit += 1
+    return setup.reinit(g)
+
+
+def _transition_cache(layout: StateLayout, q_angle: float, q_pivot: float):
+    """dt -> (F, Q), computed once per distinct dt (a session has only a few)."""
+    cache = {}
+
+    def model(dt: float):
+        key = round(dt, 9)
+        if key not in cache:
+            cache[key] = transition(layout, dt), process_noise(layout, dt, q_angle, q_pivot)
+        return cache[key]
+
+    return model
+
+
+def _update(setup: FilterSetup, x, P, g: Group, run: FilterRun, score: bool):
+    """Unscented update with one camera frame's markers; markers outside the gate are dropped."""
+    pts = setup.points
+    sigmas = pts.sigma_points(x, P)  # (2n+1, n)
+    Z = setup.h(sigmas, setup.A_nom[g.event], g.cam, g.roles)  # (2n+1, 2k)
+    R = setup.sigma_px[g.cam] ** 2 * np.eye(Z.shape[1])
+    zp, S = unscented_transform(Z, pts.Wm, pts.Wc, R)  # zp = sum Wm Z_i; S = sum Wc dZ dZ' + R
+    Pxz = (sigmas - x).T @ (pts.Wc[:, None] * (Z - zp))  # Pxz = sum Wc (X_i - x)(Z_i - zp)'
+    y = g.z - zp  # innovation
+    d2, logdet2 = _marker_mahalanobis(y, S)
+    ok = d2 <= setup.gate_chi2
+    run.accepted[g.index] = ok
+    run.n_gated += int((~ok).sum())
+    run.n_used += int(ok.sum())
+    if score:  # truncated likelihood: a gated marker counts as if exactly on the gate
+        run.nis += float(np.minimum(d2, setup.gate_chi2).sum())
+        run.logdet += float(logdet2.sum())
+        run.dof += 2 * len(d2)
+    if not ok.any():
+        return x, P
+    keep = np.repeat(ok, 2)
+    S, Pxz, y = S[np.ix_(keep, keep)], Pxz[:, keep], y[keep]
+    K = np.linalg.solve(S, Pxz.T).T  # K = Pxz S^-1
+    x = x + K @ y  # x = x + K y
+    P = P - K @ S @ K.T  # P = P - K S K'
+    return x, 0.5 * (P + P.T)
+
+
+def _marker_mahalanobis(y: np.ndarray, S: np.ndarray):
+    """Per-marker d^2 = y_j' S_jj^-1 y_j and log det S_jj over the 2x2 blocks: (2k,), (2k, 2k) -> (k,), (k,)."""
+    k = len(y) // 2
+    j = np.arange(k)
+    Sb = S.reshape(k, 2, k, 2)[j, :, j, :]  # (k, 2, 2)
+    yb = y.reshape(k, 2)
+    det = Sb[:, 0, 0] * Sb[:, 1, 1] - Sb[:, 0, 1] * Sb[:, 1, 0]
+    d2 = (Sb[:, 1, 1] * yb[:, 0] ** 2 - 2 * Sb[:, 0, 1] * yb[:, 0] * yb[:, 1] + Sb[:, 0, 0] * yb[:, 1] ** 2) / det
+    return d2, np.log(det)
+
+
+def smooth(run: FilterRun) -> tuple[np.ndarray, np.ndarray]:
+    """RTS smoother (filterpy.kalman.rts_smoother), per-step F, Q: (E, n), (E, n, n).
+
+    Backwards: Pp = F P_k F' + Q; C = P_k F' Pp^-1; x_k += C (x_{k+1} - F x_k);
+    P_k += C (P_{k+1} - Pp) C'.
+    """
+    xs, Ps, _, _ = rts_smoother(run.x, run.P, run.Fs, run.Qs)
+    return xs, Ps
+
+
+def tune_noise(setup: FilterSetup, q_pivot: float, stop: int, burn_in: int,
+               log10_q_range=(-2.0, 4.0)) -> tuple[float, float]:
+    """ML noise levels from the innovations of the first ``stop`` events.
+
+    Searches log10 q_angle (rad^2/s^3; q_pivot fixed) for the largest concentrated
+    likelihood, in which R and Q share the ML factor c = NIS / dof. Returns (q_angle, c):
+    the final pass uses q_angle c, q_pivot c and pixel variances sigma_px^2 c.
+    """
+    def objective(log10_q):
+        return run_filter(setup, 10.0**log10_q, q_pivot, stop, burn_in).neg2_profile_loglik()
+
+    res = minimize_scalar(objective, bounds=log10_q_range, method="bounded", options={"xatol": 0.3})
+    best = run_filter(setup, 10.0**res.x, q_pivot, stop, burn_in)
+    c = best.nis / best.dof
+    log.info("tuned q_angle = %.3g rad^2/s^3, pixel-variance factor %.3g (%d passes over %d events)",
+             10.0**res.x * c, c, res.nfev + 1, stop)
+    return 10.0**res.x, c

@@ -1,0 +1,118 @@
+"""Frame reading: PNG folders and videos, 8/16 bit, timestamps, gaps, bad frames."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from pipeline.errors import DataError
+from pipeline.frames import frame_index, open_frames
+from pipeline.session import Camera
+
+
+def _frames(n, dtype=np.uint8, shape=(24, 32)):
+    top = 255 if dtype == np.uint8 else 65535
+    return [np.full(shape, (k * 7) % top, dtype) for k in range(n)]
+
+
+def _png_camera(folder: Path, images, counters, timestamps=None) -> Camera:
+    folder.mkdir(parents=True, exist_ok=True)
+    for c, img in zip(counters, images):
+        cv2.imwrite(str(folder / f"frame_{c:06d}.png"), img)
+    ts = None
+    if timestamps is not None:
+        ts = folder / "timestamps.csv"
+        ts.write_text("frame,t_s\n" + "".join(f"{c},{t}\n" for c, t in zip(counters, timestamps)))
+    return Camera(name="cam0", source=folder, timestamps=ts)
+
+
+def test_png_counters_and_default_times(tmp_path):
+    cam = _png_camera(tmp_path / "cam0", _frames(4), [0, 1, 3, 4])  # frame 2 dropped
+    frames = list(open_frames(cam, 0.05))
+    assert [f.counter for f in frames] == [0, 1, 3, 4]
+    np.testing.assert_allclose([f.t_s for f in frames], [0.0, 0.05, 0.15, 0.20])  # a gap, not a shift
+    assert all(f.error is None for f in frames)
+    assert frames[2].image[0, 0] == 14  # the third file written, whatever its counter
+
+
+def test_png_timestamps_and_sixteen_bit_kept(tmp_path):
+    cam = _png_camera(tmp_path / "cam0", _frames(3, np.uint16), [5, 6, 8], [1.001, 1.034, 1.101])
+    source = open_frames(cam, 0.03)
+    frames = list(source)
+    np.testing.assert_allclose([f.t_s for f in frames], [1.001, 1.034, 1.101])
+    assert frames[1].image.dtype == np.uint16 and frames[1].image[0, 0] == 7
+    assert len(source) == 3 and source.image_size == (32, 24)
+    index = frame_index(cam, 0.03)
+    assert index["frame"].tolist() == [5, 6, 8]
+
+
+def test_bad_frames_reported_not_raised(tmp_path, caplog):
+    cam = _png_camera(tmp_path / "cam0", _frames(5), range(5))
+    (tmp_path / "cam0" / "frame_000001.png").write_bytes(b"\x89PNG\r\n\x1a\n not really")
+    data = (tmp_path / "cam0" / "frame_000002.png").read_bytes()
+    (tmp_path / "cam0" / "frame_000002.png").write_bytes(data[: len(data) // 2])  # truncated
+    cv2.imwrite(str(tmp_path / "cam0" / "frame_000003.png"), np.zeros((10, 10), np.uint8))  # wrong size
+    with caplog.at_level(logging.WARNING):
+        frames = list(open_frames(cam, 0.1))
+    assert [f.image is None for f in frames] == [False, True, True, True, False]
+    assert "size 10x10" in frames[3].error
+    for k in (1, 2, 3):
+        assert f"frame {k}:" in caplog.text
+    assert frames[4].image.shape == (24, 32)
+
+
+def test_expected_size_from_calibration(tmp_path):
+    cam = _png_camera(tmp_path / "cam0", _frames(2), range(2))
+    frames = list(open_frames(cam, 0.1, image_size=(64, 48)))
+    assert all(f.image is None and "differs from 64x48" in f.error for f in frames)
+
+
+@pytest.mark.parametrize("colour", [False, True])
+def test_video_grey_and_colour_with_timestamps(tmp_path, colour):
+    path = tmp_path / "cam1.avi"
+    images = [np.full((24, 32), 10 * k, np.uint8) for k in range(6)]
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), 30, (32, 24), colour)
+    for img in images:
+        writer.write(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR) if colour else img)
+    writer.release()
+    ts = tmp_path / "cam1_timestamps.csv"
+    ts.write_text("frame,t_s\n10,0.5\n11,0.53\n13,0.6\n14,0.63\n15,0.66\n16,0.7\n")
+    cam = Camera(name="cam1", source=path, timestamps=ts)
+    frames = list(open_frames(cam, 0.03))
+    assert [f.counter for f in frames] == [10, 11, 13, 14, 15, 16]  # decoded frame i <-> row i
+    assert frames[2].t_s == pytest.approx(0.6)
+    assert frames[3].image.ndim == (3 if colour else 2)
+    assert int(frames[3].image.ravel()[0]) == 30  # lossless FFV1
+
+
+def test_video_shorter_than_its_timestamps(tmp_path, caplog):
+    path = tmp_path / "cam1.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), 30, (32, 24), False)
+    for k in range(3):
+        writer.write(np.full((24, 32), k, np.uint8))
+    writer.release()
+    cam = Camera(name="cam1", source=path, timestamps=None)
+    assert len(frame_index(cam, 0.1)) == 3
+    ts = tmp_path / "ts.csv"
+    ts.write_text("frame,t_s\n0,0\n1,0.1\n2,0.2\n3,0.3\n")
+    with caplog.at_level(logging.WARNING):
+        frames = list(open_frames(Camera(name="cam1", source=path, timestamps=ts), 0.1))
+    assert [f.image is None for f in frames] == [False, False, False, True]
+    assert "ends before frame 3" in caplog.text
+
+
+def test_unusable_sources_are_data_errors(tmp_path):
+    with pytest.raises(DataError, match="neither a frame folder nor a video"):
+        open_frames(Camera(name="c", source=tmp_path / "nothing.mkv", timestamps=None), 0.1)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DataError, match="no frame_NNNNNN.png"):
+        open_frames(Camera(name="c", source=tmp_path / "empty", timestamps=None), 0.1)
+    cam = _png_camera(tmp_path / "cam0", _frames(1), [0])
+    bad = tmp_path / "bad.csv"
+    bad.write_text("frame,time\n0,0\n")
+    with pytest.raises(DataError, match="bad.csv: missing column 't_s'"):
+        open_frames(Camera(name="c", source=cam.source, timestamps=bad), 0.1)

@@ -1,0 +1,167 @@
+"""Reconstruction on synthetic tracks: accuracy, honest std, gaps, outliers, asynchronous cameras."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.platform_log import read_platform_log
+from pipeline.reconstruct import COLUMNS, reconstruct
+from reconstruct_fixtures import (FRONT, HOOK_REST, LEVEL, OBLIQUE, SIDE, SynthConfig, angle_errors, look_at_camera, make_session,
+                                  platform_log_frame, suspension_truth, synth_tracks)
+
+STD_COLS = [c for c in COLUMNS if c.endswith("_std_deg")]
+
+
+def two_cameras():
+    return {"cam0": look_at_camera("cam0", FRONT), "cam1": look_at_camera("cam1", SIDE)}
+
+
+def check_honest(rec, truth, n_angles=4):
+    """std rms within 1/2..2 of the RMSE and ~95 % of errors inside 2 std, per angle."""
+    err = angle_errors(rec.angles, truth)[:, :n_angles]
+    std = rec.angles[STD_COLS].to_numpy()[: len(err), :n_angles]
+    rmse = np.sqrt(np.mean(err**2, axis=0))
+    ratio = np.sqrt(np.mean(std**2, axis=0)) / rmse
+    inside = np.mean(np.abs(err) <= 2 * std, axis=0)
+    assert np.all((ratio > 0.5) & (ratio < 2.0)), ratio
+    assert np.all(inside > 0.90), inside
+    return rmse
+
+
+@pytest.fixture(scope="module")
+def two_camera_run(tmp_path_factory):
+    """Double pendulum, two colour cameras, cam1 13 ms behind cam0, 1 % outliers and drops."""
+    session = make_session(tmp_path_factory.mktemp("two") / "s")
+    cals = two_cameras()
+    cfg = SynthConfig(duration_s=15.0, sigma_px=0.3, cam_offsets_s={"cam1": 0.013})
+    tracks, truth, n_out = synth_tracks(session, cals, cfg)
+    return reconstruct(session, tracks, cals), truth, n_out, tracks
+
+
+def test_two_cameras_accuracy_and_contract_columns(two_camera_run):
+    rec, truth, _, tracks = two_camera_run
+    assert list(rec.angles.columns) == COLUMNS
+    assert len(rec.angles) == tracks["frame"].max() - tracks["frame"].min() + 1
+    np.testing.assert_allclose(rec.angles["t_s"], np.arange(len(rec.angles)) * 0.03)
+    assert np.isfinite(rec.angles[COLUMNS[1:9]].to_numpy()).all(axis=1).mean() >= 0.99
+    rmse = check_honest(rec, truth)
+    assert np.all(rmse <= 0.1), rmse
+
+
+def test_outliers_are_gated_and_counted(two_camera_run):
+    rec, _, n_out, _ = two_camera_run
+    # the 8-30 px outliers are far outside the gate; a few good markers may be gated too
+    assert n_out * 0.9 <= rec.info["n_gated"] <= n_out + 10
+
+
+def test_world_arrays_keep_cable_lengths(two_camera_run):
+    rec = two_camera_run[0]
+    np.testing.assert_allclose(np.linalg.norm(rec.M - rec.A, axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(rec.K - rec.M, axis=1), 0.5, atol=1e-12)
+    assert rec.state.shape == (len(rec.angles), rec.layout.n)
+    np.testing.assert_array_equal(rec.aligned[["roll_deg", "pitch_deg"]].to_numpy(), 0.0)  # no log: level
+
+
+def test_one_grey_camera(tmp_path):
+    session = make_session(tmp_path / "s", cameras=("cam0",))
+    cals = {"cam0": look_at_camera("cam0", OBLIQUE)}
+    tracks, truth, _ = synth_tracks(session, cals, SynthConfig(duration_s=15.0, sigma_px=0.3, seed=3))
+    rec = reconstruct(session, tracks, cals)
+    rmse = check_honest(rec, truth)
+    assert np.all(rmse <= 0.3), rmse
+
+
+def test_single_camera_nearly_level_degrades_gracefully(tmp_path):
+    """11 deg above the hook, psi1 is nearly along the line of sight: a wider but honest std, no divergence."""
+    session = make_session(tmp_path / "s", cameras=("cam0",), double=False)
+    cals = {"cam0": look_at_camera("cam0", LEVEL, target=HOOK_REST)}
+    tracks, truth, _ = synth_tracks(session, cals, SynthConfig(duration_s=12.0, sigma_px=0.3, outlier_rate=0.0,
+                                                               seed=19))
+    rec = reconstruct(session, tracks, cals)
+    err = angle_errors(rec.angles, truth)[:, :2]
+    std = rec.angles[["theta1_std_deg", "psi1_std_deg"]].to_numpy()[: len(err)]
+    rmse, std_rms = np.sqrt(np.mean(err**2, axis=0)), np.sqrt(np.mean(std**2, axis=0))
+    assert rmse[0] <= 0.1 and rmse[1] <= 1.0, rmse  # theta1 is in the image plane, psi1 nearly depth
+    # cautious, never overconfident: the std spikes where the line of sight grazes the hook's sphere
+    assert np.all((std_rms / rmse > 0.5) & (std_rms / rmse < 4.0)), std_rms / rmse
+    assert np.all(np.mean(np.abs(err) <= 2 * std, axis=0) > 0.9)
+    assert rec.info["n_reinit"] <= 1 and rec.info["n_bridged"] == 0
+    assert np.median(std[:, 1]) > 2 * np.median(std[:, 0])  # the filter knows which angle it cannot see well
+
+
+def test_gap_is_bridged_with_growing_std(tmp_path):
+    session = make_session(tmp_path / "s")
+    cals = two_cameras()
+    cfg = SynthConfig(duration_s=10.0, gap_s=(4.0, 4.6), outlier_rate=0.0, drop_rate=0.0, seed=5)
+    tracks, truth, _ = synth_tracks(session, cals, cfg)
+    rec = reconstruct(session, tracks, cals)
+    t = rec.angles["t_s"].to_numpy()
+    in_gap = (t > 4.0 + 1e-9) & (t < 4.6 - 1e-9)
+    assert (rec.angles.loc[in_gap, "status"] == "bridged").all()
+    assert (rec.angles.loc[~in_gap, "status"] == "measured").all()
+    std = rec.angles["theta1_std_deg"].to_numpy()
+    mid = np.argmin(np.abs(t - 4.3))
+    assert std[mid] > 3 * np.median(std[~in_gap])  # the uncertainty grows toward the gap's middle
+    assert std[mid] > std[np.argmin(np.abs(t - 4.1))]
+    err = angle_errors(rec.angles, truth)
+    assert np.all(np.abs(err[in_gap]) <= 3 * rec.angles[STD_COLS].to_numpy()[in_gap] + 1e-6)
+
+
+def test_single_pendulum_has_nan_payload_angles(tmp_path):
+    session = make_session(tmp_path / "s", double=False)
+    cals = two_cameras()
+    tracks, truth, _ = synth_tracks(session, cals, SynthConfig(duration_s=8.0, seed=7))
+    rec = reconstruct(session, tracks, cals)
+    assert list(rec.angles.columns) == COLUMNS
+    for c in ("theta2_deg", "psi2_deg", "theta2_std_deg", "psi2_std_deg"):
+        assert rec.angles[c].isna().all()
+    assert np.isnan(rec.K).all()
+    rmse = check_honest(rec, truth, n_angles=2)
+    assert np.all(rmse <= 0.1), rmse
+
+
+def test_moving_platform_from_log_and_alignment(tmp_path):
+    """A(t) from platform.csv through the alignment; the angles are relative to gravity."""
+    offset = 3.25
+    session = make_session(tmp_path / "s")
+    cals = two_cameras()
+    cfg = SynthConfig(duration_s=10.0, platform_offset_s=offset, seed=11)
+    tracks, truth, _ = synth_tracks(session, cals, cfg)
+    platform_log_frame(10.0, offset).to_csv(tmp_path / "platform.csv", index=False)
+    plog = read_platform_log(tmp_path / "platform.csv")
+    rec = reconstruct(session, tracks, cals, plog, {"offset_s": offset, "drift_ppm": 0.0, "method": "manual"})
+    rmse = check_honest(rec, truth)
+    assert np.all(rmse <= 0.1), rmse
+    np.testing.assert_allclose(rec.A, suspension_truth(rec.t_s, cfg), atol=1e-6)
+    roll_true = 9.0 * np.sin(2 * np.pi * (rec.t_s + offset) / 14.8)
+    np.testing.assert_allclose(rec.aligned["roll_deg"], roll_true, atol=1e-3)
+    # without the log, A would be taken as fixed: the same tracks then give much worse angles
+    bad = reconstruct(session, tracks, cals, plog, {"offset_s": None, "drift_ppm": None, "method": "none"})
+    assert np.sqrt(np.mean(angle_errors(bad.angles, truth)[:, 0] ** 2)) > 5 * rmse[0]
+
+
+def test_pivot_marker_tracks_a_moving_suspension_point(tmp_path):
+    session = make_session(tmp_path / "s", pivot=True)
+    cals = two_cameras()
+    cfg = SynthConfig(duration_s=10.0, platform_offset_s=1.0, seed=13)
+    tracks, truth, _ = synth_tracks(session, cals, cfg)
+    rec = reconstruct(session, tracks, cals)  # no log: dA is in the state
+    assert rec.layout.pivot
+    settled = rec.t_s > 1.0  # the filter starts with A unknown to +-0.3 m
+    dA = rec.A - suspension_truth(rec.t_s, cfg)
+    assert np.sqrt(np.mean(np.sum(dA[settled] ** 2, axis=1))) < 2e-3
+    rmse = check_honest(rec, truth)
+    assert np.all(rmse <= 0.15), rmse
+
+
+def test_rejected_rows_and_unknown_cameras_are_ignored(tmp_path):
+    session = make_session(tmp_path / "s", double=False)
+    cals = two_cameras()
+    tracks, truth, _ = synth_tracks(session, cals, SynthConfig(duration_s=5.0, outlier_rate=0.0, seed=17))
+    junk = tracks.sample(frac=0.2, random_state=0).assign(u_px=5.0, v_px=5.0, status="rejected")
+    other = tracks.head(50).assign(camera="cam9", u_px=1.0)
+    rec = reconstruct(session, pd.concat([tracks, junk, other], ignore_index=True), cals)
+    assert rec.info["n_gated"] <= 3
+    assert np.all(np.sqrt(np.mean(angle_errors(rec.angles, truth)[:, :2] ** 2, axis=0)) <= 0.1)

@@ -1,0 +1,109 @@
+"""Tracking on small synthetic sessions: accuracy, identity of look-alikes, rejection, status."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import synthetic_scenes as ss
+from calibration import calibrate_camera
+from pipeline.session import load_session
+from pipeline.track import COLUMNS, track_session
+
+T = np.arange(36) * 0.02
+
+
+def _track(folder):
+    session = load_session(folder)
+    cals = {c.name: calibrate_camera(session, c) for c in session.cameras}
+    return track_session(session, cals)
+
+
+def _uv(tracks, marker):
+    return tracks[tracks.marker == marker][["u_px", "v_px"]].to_numpy()
+
+
+@pytest.fixture(scope="module")
+def lookalikes(tmp_path_factory):
+    """Hook and payload of the same red, with cables: identity must come from geometry."""
+    frames, truth = ss.rig_frames(T, np.random.default_rng(2))
+    folder = ss.write_session(tmp_path_factory.mktemp("look"), frames)
+    return _track(folder), truth
+
+
+def test_columns_and_one_row_per_marker_and_frame(lookalikes):
+    tracks, _ = lookalikes
+    assert list(tracks.columns) == COLUMNS
+    assert len(tracks) == 2 * len(T)
+    assert set(tracks.status) == {"ok"}
+    assert tracks.quality.between(0, 1).all() and tracks.quality.min() > 0.5
+
+
+def test_subpixel_centres_and_identity(lookalikes):
+    tracks, truth = lookalikes
+    err_hook = np.linalg.norm(_uv(tracks, "hook") - truth[:, 0], axis=1)
+    err_payload = np.linalg.norm(_uv(tracks, "payload") - truth[:, 1], axis=1)
+    # 6 px and 5 px radius discs, strongly shaded: the centroid is biased < 0.25 px to the lit side
+    assert err_hook.max() < 0.3 and err_payload.max() < 0.3
+
+
+def test_cable_like_stripe_and_shadow_not_taken(tmp_path):
+    """A red stripe (a cable painted the marker's colour) crossing the payload's path."""
+    cal = ss.side_camera()
+    M, K = ss.truth_points(T)
+    frames = []
+    for m, k in zip(M, K):
+        stripe = [((100.0, 200.0), (230.0, 205.0), (40, 40, 200))]
+        frames.append(ss.render(cal, [(m, 0.06, (40, 40, 200)), (k, 0.05, (200, 60, 40))],
+                                cables=[(ss.A_W, m), (m, k)], stripes=stripe, rng=np.random.default_rng(len(frames))))
+    folder = ss.write_session(tmp_path, frames, payload_bgr=(200, 60, 40))
+    tracks = _track(folder)
+    hook = tracks[tracks.marker == "hook"]
+    assert (hook.status == "ok").all()
+    err = np.linalg.norm(_uv(tracks, "hook") - cal.project(M), axis=1)
+    assert err.max() < 0.3
+    assert np.linalg.norm(_uv(tracks, "payload") - cal.project(K), axis=1).max() < 0.3
+
+
+def test_hidden_marker_missing_then_reacquired(tmp_path):
+    cal = ss.side_camera()
+    M, K = ss.truth_points(T)
+    frames = []
+    for n, (m, k) in enumerate(zip(M, K)):
+        spheres = [(k, 0.05, (200, 60, 40))] + ([] if 10 <= n < 20 else [(m, 0.06, (40, 40, 200))])
+        frames.append(ss.render(cal, spheres, cables=[(ss.A_W, m)], rng=np.random.default_rng(n)))
+    folder = ss.write_session(tmp_path, frames, payload_bgr=(200, 60, 40))
+    tracks = _track(folder)
+    hook = tracks[tracks.marker == "hook"].reset_index(drop=True)
+    assert (hook.status[10:20] == "missing").all() and hook.u_px[10:20].isna().all()
+    assert (hook.status[20:] == "ok").all()
+    assert np.linalg.norm(_uv(tracks, "hook")[20:] - cal.project(M[20:]), axis=1).max() < 0.3
+
+
+def test_bright_markers_on_sixteen_bit_grey_with_gaps_and_a_bad_frame(tmp_path):
+    """Grey 16-bit PNGs, timestamps with a dropped frame, one corrupt file."""
+    cal = ss.side_camera()
+    M, K = ss.truth_points(T)
+    frames = [ss.render(cal, [(m, 0.06, (250, 250, 250)), (k, 0.05, (250, 250, 250))], cables=[(ss.A_W, m), (m, k)],
+                        rng=np.random.default_rng(n), grey=True, dtype=np.uint16, ambient=0.85)
+              for n, (m, k) in enumerate(zip(M, K))]
+    counters = [n if n < 15 else n + 1 for n in range(len(T))]
+    folder = ss.write_session(tmp_path, frames, appearance="bright", counters=counters,
+                              timestamps=[c * 0.02 for c in counters])
+    (folder / "cam0" / "frame_000005.png").write_bytes(b"garbage")
+    tracks = _track(folder)
+    hook = tracks[tracks.marker == "hook"].reset_index(drop=True)
+    assert hook.frame.tolist() == counters
+    assert hook.status[5] == "missing" and (hook.drop(index=5).status == "ok").all()
+    good = hook.index != 5
+    # retro-reflective spheres (ambient 0.85): intensity weights still lean to the lit side a little
+    assert np.linalg.norm(_uv(tracks, "hook")[good] - cal.project(M)[good], axis=1).max() < 0.4
+    assert np.linalg.norm(_uv(tracks, "payload")[good] - cal.project(K)[good], axis=1).max() < 0.4
+
+
+def test_video_source(tmp_path):
+    frames, truth = ss.rig_frames(T[:12], np.random.default_rng(5), payload_bgr=(200, 60, 40))
+    folder = ss.write_session(tmp_path, frames, payload_bgr=(200, 60, 40), video="cam0.mkv")
+    tracks = _track(folder)
+    assert (tracks.status == "ok").all()
+    assert np.linalg.norm(_uv(tracks, "hook") - truth[:, 0], axis=1).max() < 0.3
