@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from scipy.ndimage import gaussian_filter1d
 
 from pipeline.errors import DataError
 
@@ -44,7 +45,50 @@ class PlatformLog:
         return np.stack([self.surge, self.sway, self.heave], axis=1)
 
     def covers(self, t_start: float, t_end: float) -> bool:
+        """Whether the log spans the platform-clock interval [t_start, t_end]."""
         return bool(self.t_s[0] <= t_start and self.t_s[-1] >= t_end)
+
+    def pose_at(self, t_platform) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Linearly interpolated pose at platform-clock times (N,).
+
+        Returns roll, pitch, yaw (N,) in rad and translation (N, 3) in m. Outside the log
+        the end values are held; callers check coverage first (:func:`check_coverage`).
+        """
+        t = np.asarray(t_platform, dtype=float)
+        at = lambda x: np.interp(t, self.t_s, x)  # noqa: E731
+        translation = np.stack([at(self.surge), at(self.sway), at(self.heave)], axis=-1)
+        return at(self.roll), at(self.pitch), at(self.yaw), translation
+
+    def smoothed(self, sigma_s: float, dt_s: float | None = None) -> "PlatformLog":
+        """This log Gaussian-smoothed (sigma_s, zero phase) on a uniform grid of step dt_s.
+
+        The smoothing runs on a grid at the median sample interval; dt_s (default: that
+        interval) may be coarser, for a decimated copy. Why smooth: linear interpolation
+        between noisy samples has a noise variance lowest mid-interval and highest at the
+        samples; a camera whose frame rate divides the log's rate always samples it at the
+        same phase, which biases a time fit toward mid-interval. Smoothing over a few
+        samples makes the noise stationary.
+        """
+        fine = self.median_interval_s()
+        t = self.t_s[0] + fine * np.arange(int(np.floor((self.t_s[-1] - self.t_s[0]) / fine)) + 1)
+        out = t if dt_s is None else np.arange(t[0], t[-1], dt_s)
+        smooth = lambda x: np.interp(out, t, gaussian_filter1d(np.interp(t, self.t_s, x), sigma_s / fine,  # noqa: E731
+                                                               mode="nearest"))
+        return PlatformLog(out, *(smooth(getattr(self, c)) for c in ("roll", "pitch", "yaw", "surge", "sway", "heave")),
+                           path=self.path)
+
+    def cropped(self, t_start: float, t_end: float) -> "PlatformLog":
+        """The samples with t_start <= t_s <= t_end (platform clock)."""
+        keep = (self.t_s >= t_start) & (self.t_s <= t_end)
+        return PlatformLog(*(getattr(self, c)[keep] for c in ("t_s", "roll", "pitch", "yaw", "surge", "sway", "heave")),
+                           path=self.path)
+
+    def median_interval_s(self) -> float:
+        return float(np.median(np.diff(self.t_s)))
+
+    def label(self) -> str:
+        """How errors name this log: its file, or '<platform log>' for an in-memory one."""
+        return str(self.path) if self.path is not None else "<platform log>"
 
 
 def read_platform_log(path: str | Path) -> PlatformLog:
@@ -67,11 +111,12 @@ def read_platform_log(path: str | Path) -> PlatformLog:
         rows = np.flatnonzero(bad)
         log.warning("%s: %d garbled or non-finite rows dropped (first at data row %d)", path, rows.size, rows[0] + 1)
         values = values[~bad]
+    # checked on the numeric column: the raw one may hold garbled strings
+    if not values["t_s"].is_monotonic_increasing:
+        log.warning("%s: t_s not increasing; rows sorted by time", path)
     values = values.sort_values("t_s").drop_duplicates("t_s")
     if len(values) < 4:
         raise DataError(f"{path}: fewer than 4 usable rows")
-    if not frame["t_s"].is_monotonic_increasing:
-        log.warning("%s: t_s not increasing; rows sorted by time", path)
     get = lambda c: values[c].to_numpy(float) if c in values else np.zeros(len(values))  # noqa: E731
     return PlatformLog(
         t_s=values["t_s"].to_numpy(float), roll=np.radians(get("roll_deg")), pitch=np.radians(get("pitch_deg")),
@@ -83,3 +128,27 @@ def read_platform_log(path: str | Path) -> PlatformLog:
 def platform_time(t_camera, offset_s: float, drift_ppm: float):
     """Camera clock -> platform clock: t_platform = offset_s + (1 + drift_ppm 1e-6) t_camera."""
     return offset_s + (1.0 + drift_ppm * 1e-6) * np.asarray(t_camera, dtype=float)
+
+
+def check_coverage(platform_log: PlatformLog, t_start: float, t_end: float, offset_s: float,
+                   drift_ppm: float, min_fraction: float = 0.9) -> tuple[float, float]:
+    """The camera-clock part of [t_start, t_end] that the log covers once mapped.
+
+    Returns (c0, c1) on the camera clock. A log covering less than ``min_fraction`` of the
+    span raises a DataError naming the file and the uncovered interval; a partial cover
+    above it logs a warning, and callers then use only (c0, c1) (docs/alignment.md).
+    """
+    scale = 1.0 + drift_ppm * 1e-6
+    c0 = max(t_start, (platform_log.t_s[0] - offset_s) / scale)
+    c1 = min(t_end, (platform_log.t_s[-1] - offset_s) / scale)
+    span = t_end - t_start
+    fraction = max(0.0, c1 - c0) / span if span > 0 else float(c0 <= t_start and c1 >= t_end)
+    if fraction >= 1.0 - 1e-12:
+        return t_start, t_end
+    gaps = [f"[{a:.3f}, {b:.3f}] s" for a, b in ((t_start, min(c0, t_end)), (max(c1, t_start), t_end)) if b > a]
+    what = (f"{platform_log.label()}: platform log (t_s {platform_log.t_s[0]:.3f} to {platform_log.t_s[-1]:.3f} s) "
+            f"does not cover camera time {' and '.join(gaps)} (offset {offset_s:.3f} s, drift {drift_ppm:.1f} ppm)")
+    if fraction < min_fraction:
+        raise DataError(f"{what}; covered {100 * fraction:.0f} % < {100 * min_fraction:.0f} %")
+    log.warning("%s; using only the covered %.3f to %.3f s", what, c0, c1)
+    return c0, c1

@@ -1,0 +1,333 @@
+"""Camera clock -> platform clock, estimated from the video itself (alignment.json).
+
+``t_platform = offset_s + (1 + drift_ppm 1e-6) t_camera``. Markers fixed on the platform
+(role pivot at A = rig.suspension_point_m, role platform at their position_m) move with
+the logged pose; projected through each camera's calibration they predict pixel
+trajectories that the tracked ones must match. A masked normalised cross-correlation over
+the offset search window (sub-sample by a parabola through its peak) gives the coarse
+offset; robust least squares on the pixel residuals then refines offset, drift and one
+constant pixel bias per (camera, marker) track (it absorbs small calibration and
+sphere-centroid biases, which carry no timing information). See docs/alignment.md.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from scipy.optimize import least_squares
+from scipy.signal import correlate
+
+from calibration.io import CameraCalibration
+from pipeline.errors import StageError
+from pipeline.model.geometry import ship_to_world
+from pipeline.platform_log import PlatformLog, check_coverage
+
+log = logging.getLogger(__name__)
+
+MIN_MOTION_PX = 2.0  # predicted marker motion (rms px) below which the log is too weak to align on
+AMBIGUOUS_RATIO = 0.9  # second correlation peak / main peak above which the offset is ambiguous
+MIN_PEAK = 0.5  # main-peak correlation below which the video does not match the log at all
+MIN_SAMPLES = 20  # status-ok samples a track needs to take part
+MIN_R2 = 0.5  # share of the tracked pixel motion the logged motion must explain
+MIN_COVER = 0.9  # fraction of the video the log must cover (platform_log.check_coverage)
+GRID_DT = 0.01  # s, the coarse search grid; the parabola and the refinement go below it
+SMOOTH_BELOW = 0.25  # a log sampled this many times faster than the camera is smoothed first ...
+SMOOTH_SIGMA = 0.5  # ... with a Gaussian of this many frame intervals (PlatformLog.smoothed)
+CLUSTER_S = 0.2  # s, residuals this close in time share log noise: one cluster of the covariance
+DERIV_H = 0.01  # s, central-difference step of d(pixel)/d(platform time), over a few log samples
+
+
+@dataclass
+class AlignmentResult:
+    """The contract's alignment.json; numbers are None for method "none"."""
+
+    method: str  # auto | manual | none
+    offset_s: float | None = None
+    offset_std_s: float | None = None
+    drift_ppm: float | None = None
+    drift_std_ppm: float | None = None
+    quality: float | None = None
+    extra: dict = field(default_factory=dict)  # documented extension keys (docs/alignment.md)
+
+    def to_json(self) -> dict:
+        data = {"offset_s": self.offset_s, "offset_std_s": self.offset_std_s, "drift_ppm": self.drift_ppm,
+                "drift_std_ppm": self.drift_std_ppm, "method": self.method, "quality": self.quality}
+        data.update(self.extra)
+        return data
+
+
+@dataclass(frozen=True)
+class _Track:
+    """Status-ok samples of one platform-fixed marker in one camera.
+
+    p_S (3,) ship-frame position; t (n,) camera clock (s); uv (n, 2) tracked pixels.
+    """
+
+    camera: str
+    marker: str
+    p_S: np.ndarray
+    cal: CameraCalibration
+    t: np.ndarray
+    uv: np.ndarray
+
+    def predict(self, platform_log: PlatformLog, t_platform) -> np.ndarray:
+        """Pixels (n, 2) where the log puts this marker at platform times (n,)."""
+        roll, pitch, yaw, translation = platform_log.pose_at(t_platform)
+        return self.cal.project(ship_to_world(self.p_S, roll, pitch, yaw, translation))
+
+
+@dataclass(frozen=True)
+class _Coarse:
+    offset_s: float
+    peak: float  # pooled correlation at the peak
+    sidelobe_ratio: float  # highest correlation outside the main lobe / peak
+    motion_px: float  # predicted marker motion at the peak, rms px
+
+
+def estimate_alignment(session, tracks: pd.DataFrame, calibrations: dict[str, CameraCalibration],
+                       platform_log: PlatformLog | None) -> AlignmentResult:
+    """Alignment of the contract: "none" without a log, "manual" from session.toml, else "auto"."""
+    if platform_log is None:
+        return AlignmentResult("none", extra={"covers": None})
+    cfg = session.alignment
+    span = (float(tracks["t_s"].min()), float(tracks["t_s"].max())) if len(tracks) else None
+    if cfg.method == "manual":
+        extra = {}
+        if span is not None:
+            covered = check_coverage(platform_log, *span, cfg.offset_s, cfg.drift_ppm, MIN_COVER)
+            extra = {"covers": covered == span, "covered_s": list(covered)}
+        return AlignmentResult("manual", cfg.offset_s, 0.0, cfg.drift_ppm, 0.0, None, extra)
+    platform_tracks = _platform_tracks(session, tracks, calibrations)
+    if platform_log.median_interval_s() < SMOOTH_BELOW * session.frame_interval_s:
+        platform_log = platform_log.smoothed(SMOOTH_SIGMA * session.frame_interval_s)
+    coarse = _coarse_offset(platform_tracks, platform_log, cfg.offset_s, cfg.search_s, cfg.drift_ppm)
+    # checked at the coarse offset: the refinement moves it by a few ms at most
+    covered = check_coverage(platform_log, *span, coarse.offset_s, cfg.drift_ppm, MIN_COVER)
+    result = _refine(_clip_tracks(platform_tracks, covered), platform_log, coarse, cfg.drift_ppm)
+    result.extra.update(covers=covered == span, covered_s=list(covered))
+    log.info("alignment: offset %.4f +- %.4f s, drift %.1f +- %.1f ppm, quality %.2f", result.offset_s,
+             result.offset_std_s, result.drift_ppm, result.drift_std_ppm, result.quality)
+    return result
+
+
+def _platform_tracks(session, tracks: pd.DataFrame, calibrations) -> list[_Track]:
+    """One _Track per (calibrated camera, pivot/platform marker) with enough ok samples."""
+    positions = {m.name: np.asarray(session.rig.suspension_point_m if m.role == "pivot" else m.position_m, float)
+                 for m in session.markers if m.role in ("pivot", "platform")}
+    ok = tracks[(tracks["status"] == "ok") & tracks["marker"].isin(list(positions))
+                & tracks["camera"].isin(list(calibrations))]
+    ok = ok[np.isfinite(ok["u_px"].to_numpy(float)) & np.isfinite(ok["v_px"].to_numpy(float))]
+    out = []
+    for (camera, marker), group in ok.groupby(["camera", "marker"], sort=True):
+        if len(group) >= MIN_SAMPLES:
+            group = group.sort_values("t_s")
+            out.append(_Track(str(camera), str(marker), positions[marker], calibrations[camera],
+                              group["t_s"].to_numpy(float), group[["u_px", "v_px"]].to_numpy(float)))
+    if not out:
+        raise StageError(f"{session.toml_path}: no pivot or platform marker tracked (status ok, >= {MIN_SAMPLES} "
+                         "frames) in a calibrated camera, so the clocks cannot be aligned from the video; "
+                         "set [alignment] method = \"manual\"")
+    return out
+
+
+def _clip_tracks(tracks: list[_Track], covered: tuple[float, float]) -> list[_Track]:
+    """The tracks restricted to the camera-clock interval the log covers."""
+    out = []
+    for tr in tracks:
+        keep = (tr.t >= covered[0]) & (tr.t <= covered[1])
+        out.append(_Track(tr.camera, tr.marker, tr.p_S, tr.cal, tr.t[keep], tr.uv[keep]))
+    return [tr for tr in out if tr.t.size >= MIN_SAMPLES]
+
+
+def _masked_stats(P: np.ndarray, mP: np.ndarray, T: np.ndarray, mT: np.ndarray):
+    """Pearson terms of P[L + j] against T[j] over the samples both masks keep, for each lag L.
+
+    P, mP: (m,) predicted signal on the platform grid and its 0/1 mask; T, mT: (n,) tracked
+    signal on the camera grid and its mask, n <= m. Returns count, cov, var_P, var_T, each
+    (m - n + 1,). Means are removed first so the FFT sums keep their precision.
+    """
+    P = np.where(mP > 0, P - P[mP > 0].mean(), 0.0)
+    T = np.where(mT > 0, T - T[mT > 0].mean(), 0.0)
+    corr = lambda a, b: correlate(a, b, mode="valid", method="fft")  # noqa: E731
+    count = np.maximum(np.rint(corr(mP, mT)), 1.0)
+    sP, sT = corr(P, mT) / count, corr(mP, T) / count
+    cov = corr(P, T) / count - sP * sT
+    return count, cov, corr(P * P, mT) / count - sP**2, corr(mP, T * T) / count - sT**2
+
+
+def _coarse_offset(tracks: list[_Track], platform_log: PlatformLog, centre_s: float, search_s: float,
+                   drift_ppm: float) -> _Coarse:
+    """Offset maximising the pooled correlation of predicted vs tracked pixels within centre ± search."""
+    scale = 1.0 + drift_ppm * 1e-6
+    s0 = scale * min(tr.t[0] for tr in tracks)
+    n = int(np.ceil((scale * max(tr.t[-1] for tr in tracks) - s0) / GRID_DT)) + 1
+    n_lags = int(np.ceil(2 * search_s / GRID_DT)) + 1
+    tp = centre_s - search_s + s0 + GRID_DT * np.arange(n + n_lags - 1)  # platform grid
+    in_log = ((tp >= platform_log.t_s[0]) & (tp <= platform_log.t_s[-1])).astype(float)
+    count, cov, var_p, var_t = (np.zeros(n_lags) for _ in range(4))
+    n_total = 0.0  # samples on the camera grid, both pixel axes
+    for tr in tracks:
+        j = np.clip(np.rint((scale * tr.t - s0) / GRID_DT).astype(int), 0, n - 1)
+        mT = np.zeros(n)
+        mT[j] = 1.0
+        n_total += 2 * mT.sum()
+        pred = tr.predict(platform_log, tp)
+        for c in range(2):
+            T = np.zeros(n)
+            T[j] = tr.uv[:, c]
+            k, cv, vp, vt = _masked_stats(pred[:, c], in_log, T, mT)
+            count += k
+            cov, var_p, var_t = cov + k * cv, var_p + k * vp, var_t + k * vt
+    valid = count >= MIN_COVER * n_total
+    if not valid.any():
+        check_coverage(platform_log, s0 / scale, (s0 + (n - 1) * GRID_DT) / scale, centre_s, drift_ppm, MIN_COVER)
+        raise StageError(f"{platform_log.label()}: the log covers the video at no offset within "
+                         f"{centre_s:g} ± {search_s:g} s ([alignment] offset_s, search_s)")
+    r = np.where(valid, cov / np.sqrt(np.maximum(var_p * var_t, 1e-300)), -np.inf)
+    peak = int(np.argmax(r))
+    motion = float(np.sqrt(var_p[peak] / count[peak]))  # per pixel axis, pooled over tracks
+    if motion < MIN_MOTION_PX:
+        raise StageError(f"{platform_log.label()}: the logged platform motion moves the pivot/deck markers only "
+                         f"{motion:.2f} px rms in the images (< {MIN_MOTION_PX:g} px): too weak to align on; "
+                         "set [alignment] method = \"manual\"")
+    ratio = _sidelobe_ratio(r, peak)
+    if r[peak] < MIN_PEAK or ratio > AMBIGUOUS_RATIO:
+        raise StageError(f"{platform_log.label()}: no clear clock offset (correlation peak {r[peak]:.2f}, second peak "
+                         f"{ratio:.0%} of it) within {centre_s:g} ± {search_s:g} s; the excitation is too weak or "
+                         "too periodic to align on: set [alignment] method = \"manual\"")
+    offset = centre_s - search_s + GRID_DT * (peak + _parabola(r, peak))
+    return _Coarse(float(offset), float(r[peak]), float(ratio), motion)
+
+
+def _parabola(r: np.ndarray, i: int) -> float:
+    """Sub-sample shift (-0.5..0.5) of the maximum of a parabola through r[i-1], r[i], r[i+1]."""
+    if i == 0 or i == r.size - 1 or not np.all(np.isfinite(r[i - 1:i + 2])):
+        return 0.0
+    a, b, c = r[i - 1], r[i], r[i + 1]
+    den = a - 2 * b + c
+    return float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) if den < 0 else 0.0
+
+
+def _sidelobe_ratio(r: np.ndarray, peak: int) -> float:
+    """Highest correlation outside the main lobe over the peak's (0 when there is none).
+
+    The lobe runs from the peak down past half of it to the next local minimum on each
+    side, so that small ripples near the top do not count as a second peak.
+    """
+    half = 0.5 * r[peak]
+    lo, hi = peak, peak
+    while lo > 0 and (r[lo - 1] > half or r[lo - 1] <= r[lo]):
+        lo -= 1
+    while hi < r.size - 1 and (r[hi + 1] > half or r[hi + 1] <= r[hi]):
+        hi += 1
+    outside = np.concatenate([r[:lo], r[hi + 1:]])
+    outside = outside[np.isfinite(outside)]
+    return float(max(0.0, outside.max()) / r[peak]) if outside.size else 0.0
+
+
+class _PixelModel:
+    """Stacked residuals of all tracks for x = (a, drift_ppm, bias_u0, bias_v0, bias_u1, ...).
+
+    a is the platform time at the camera time t_mid (centred so that a and the drift are
+    nearly uncorrelated); residuals (2N,) are predicted + bias - tracked pixels, u and v
+    interleaved per sample.
+    """
+
+    def __init__(self, tracks: list[_Track], platform_log: PlatformLog):
+        self.tracks, self.log = tracks, platform_log
+        self.t_mid = 0.5 * (min(tr.t[0] for tr in tracks) + max(tr.t[-1] for tr in tracks))
+        self.slices = np.cumsum([0] + [tr.t.size for tr in tracks])
+        self.uv = np.concatenate([tr.uv for tr in tracks])  # (N, 2)
+        self.dt = np.concatenate([tr.t for tr in tracks]) - self.t_mid  # (N,)
+
+    def platform_times(self, x) -> np.ndarray:
+        return x[0] + (1.0 + x[1] * 1e-6) * self.dt
+
+    def predict(self, tp: np.ndarray) -> np.ndarray:
+        """Predicted pixels (N, 2), without the biases."""
+        return np.concatenate([tr.predict(self.log, tp[a:b]) for tr, a, b in
+                               zip(self.tracks, self.slices[:-1], self.slices[1:])])
+
+    def biases(self, x) -> np.ndarray:
+        return np.repeat(np.asarray(x[2:]).reshape(-1, 2), np.diff(self.slices), axis=0)
+
+    def residuals(self, x) -> np.ndarray:
+        return (self.predict(self.platform_times(x)) + self.biases(x) - self.uv).ravel()
+
+    def jacobian(self, x) -> np.ndarray:
+        """(2N, 2 + 2K): time columns from d(pixel)/d(platform time), identity blocks for the biases."""
+        tp = self.platform_times(x)
+        rate = ((self.predict(tp + DERIV_H) - self.predict(tp - DERIV_H)) / (2 * DERIV_H)).ravel()
+        J = np.zeros((rate.size, x.size))
+        J[:, 0] = rate
+        J[:, 1] = rate * np.repeat(self.dt, 2) * 1e-6
+        for k, (a, b) in enumerate(zip(self.slices[:-1], self.slices[1:])):
+            J[2 * a:2 * b:2, 2 + 2 * k] = 1.0
+            J[2 * a + 1:2 * b:2, 3 + 2 * k] = 1.0
+        return J
+
+
+def _refine(tracks: list[_Track], platform_log: PlatformLog, coarse: _Coarse, drift_ppm: float) -> AlignmentResult:
+    """Robust least squares on the pixel residuals from the coarse offset (soft_l1, x_scale="jac")."""
+    model = _PixelModel(tracks, platform_log)
+    x0 = np.r_[coarse.offset_s + (1 + drift_ppm * 1e-6) * model.t_mid, drift_ppm, np.zeros(2 * len(tracks))]
+    r0 = model.predict(model.platform_times(x0)) - model.uv
+    x0[2:] = -np.concatenate([np.median(r0[a:b], axis=0) for a, b in zip(model.slices[:-1], model.slices[1:])])
+    r0 = model.residuals(x0)
+    f_scale = float(max(2.5 * 1.4826 * np.median(np.abs(r0 - np.median(r0))), 0.05))  # px, 2.5 robust sigma
+    res = least_squares(model.residuals, x0, jac=model.jacobian, method="trf", loss="soft_l1", f_scale=f_scale,
+                        x_scale="jac")
+    cov = _cluster_covariance(model, res.x, res.fun, f_scale)
+    a, drift = res.x[0], res.x[1]
+    grad = np.array([1.0, -1e-6 * model.t_mid])  # offset = a - (1 + drift 1e-6) t_mid
+    resid = res.fun.reshape(-1, 2)
+    r2, inlier = _explained(model, resid)
+    if r2 < MIN_R2:
+        raise StageError(f"{platform_log.label()}: the tracked pivot/deck markers do not follow the logged motion "
+                         f"(it explains {r2:.0%} of their pixel motion at the best offset): check the log, the "
+                         "calibration and the marker positions, or set [alignment] method = \"manual\"")
+    extra = {
+        "residual_px": float(np.sqrt(np.mean(resid[inlier] ** 2))), "n_samples": int(resid.shape[0]),
+        "n_outliers": int((~inlier).sum()), "correlation_peak": coarse.peak,
+        "sidelobe_ratio": coarse.sidelobe_ratio, "motion_px": coarse.motion_px, "explained_r2": r2,
+        "tracks": [f"{tr.camera}/{tr.marker}" for tr in tracks], "coarse_offset_s": coarse.offset_s,
+        "bias_px": {f"{tr.camera}/{tr.marker}": res.x[2 + 2 * k:4 + 2 * k].tolist() for k, tr in enumerate(tracks)},
+        "nfev": int(res.nfev),
+    }
+    return AlignmentResult("auto", float(a - (1.0 + drift * 1e-6) * model.t_mid),
+                           float(np.sqrt(grad @ cov[:2, :2] @ grad)), float(drift), float(np.sqrt(cov[1, 1])),
+                           float(r2 * (1.0 - coarse.sidelobe_ratio)), extra)
+
+
+def _cluster_covariance(model: _PixelModel, x: np.ndarray, fun: np.ndarray, f_scale: float) -> np.ndarray:
+    """Sandwich covariance of x with the samples of one camera time as a cluster, (p, p).
+
+    The log's own noise moves every marker seen at one instant together, so those
+    residuals are not independent; the plain (J^T J)^-1 s^2 then claims several times too
+    small an error. Robust (soft_l1) weights w = rho'(z) enter both bread and meat.
+    """
+    J = model.jacobian(x)
+    w = 1.0 / np.sqrt(1.0 + (fun / f_scale) ** 2)
+    bread = np.linalg.pinv(J.T @ (w[:, None] * J))
+    t = np.repeat(model.dt, 2)
+    cluster = np.floor((t - t.min()) / CLUSTER_S).astype(int)
+    scores = np.zeros((cluster.max() + 1, x.size))
+    np.add.at(scores, cluster, (w * fun)[:, None] * J)
+    n_c = scores.shape[0]
+    return bread @ (scores.T @ scores) @ bread * n_c / max(n_c - x.size, 1)
+
+
+def _explained(model: _PixelModel, resid: np.ndarray) -> tuple[float, np.ndarray]:
+    """Fraction of the tracked pixel variance the fit explains, over the inliers; inlier mask (N,).
+
+    Inliers: residual norm within 5 robust sigma (the median of a 2-D Rayleigh is 1.1774 sigma).
+    """
+    norm = np.hypot(resid[:, 0], resid[:, 1])
+    inlier = norm <= 5.0 * max(1.4826 * np.median(norm) / 1.1774, 1e-9)
+    means = np.concatenate([np.broadcast_to(model.uv[a:b].mean(0), (b - a, 2))
+                            for a, b in zip(model.slices[:-1], model.slices[1:])])
+    spread = np.sum((model.uv - means)[inlier] ** 2)
+    return float(np.clip(1.0 - np.sum(resid[inlier] ** 2) / max(spread, 1e-300), 0.0, 1.0)), inlier

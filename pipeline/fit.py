@@ -1,0 +1,261 @@
+"""Grey-box fit of the rig model to the measured angles (fit.json, simulation.csv, residuals.csv).
+
+The model (pipeline.model.simulate) is driven by the aligned platform motion; the free
+parameters chosen in [fit] free (fit_params.py) are estimated by bounded robust least
+squares (scipy trf, soft_l1, as aniposelib does; x_scale from typical parameter sizes) on the residuals
+weighted by 1 / std of each sample. The Jacobian is forward differences whose perturbed
+simulations run on two threads (the numba kernel releases the GIL). Parameter std from
+(J^T J)^-1 times the residual variance, J being the robust-loss-scaled Jacobian at the
+solution. See docs/fit.md.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import pandas as pd
+from scipy.optimize import least_squares
+
+from pipeline.errors import DataError, StageError
+from pipeline.fit_params import Parameter, apply_values, free_parameters, parameter_table
+from pipeline.fit_residuals import angle_metrics, swing_metrics, whiteness
+from pipeline.fit_motion import excitation_motion
+from pipeline.model import params_from_session, simulate, sinusoidal_motion, still_motion
+from pipeline.platform_log import PlatformLog, check_coverage
+from pipeline.session import ANGLES
+
+log = logging.getLogger(__name__)
+
+STD_FLOOR_DEG = 0.02  # no sample weighs more than 1 / 0.02 deg
+F_SCALE = 2.5  # soft_l1 knee, in weighted (std) units
+FD_REL = 3e-3  # forward-difference step, relative to max(|x|, typical size)
+SIM_TOL = 1e-8  # rtol = atol of the simulations inside the fit
+# A first, cheap pass on the window's start brings far-off start values close; the full
+# window then needs a few iterations only (most of a cold fit's iterations are far away).
+COARSE_WINDOW_S, COARSE_FTOL, FTOL = 15.0, 1e-4, 1e-6
+N_THREADS = 2
+INITIAL_WINDOW_S = 0.5  # the start state is a cubic fitted to this much of the record
+TYPICAL = (("rig.damping.", 0.1), ("antiswing.k_l", 0.1), ("antiswing.pretension_n", 1.0), ("simulation.", 1.0),
+           ("fit.time_offset_s", 0.01))
+
+
+@dataclass
+class FitResult:
+    """fit.json (to_json), simulation.csv (.simulation) and residuals.csv (.residuals)."""
+
+    parameters: list[Parameter]
+    std: dict[str, float]
+    correlation: np.ndarray  # (n_free, n_free), free parameters in table order
+    metrics: dict
+    swing: dict
+    whiteness: dict
+    simulation: pd.DataFrame
+    residuals: pd.DataFrame
+    info: dict = field(default_factory=dict)  # cost, nfev, wall_s, window_s, ...
+
+    def to_json(self) -> dict:
+        free = [p.name for p in self.parameters if p.free]
+        return {
+            "parameters": {p.name: {"value": p.value, "std": self.std.get(p.name, 0.0 if not p.free else None),
+                                    "bounds": [p.lower, p.upper], "free": p.free} for p in self.parameters},
+            "metrics": self.metrics, "swing": self.swing, "whiteness": self.whiteness,
+            "correlation": {"names": free, "matrix": self.correlation.tolist()}, **self.info,
+        }
+
+
+@dataclass(frozen=True)
+class _Data:
+    """The window's samples: t (N,) camera clock, y (N, 4) deg (NaN where unmeasured), w (N, 4) 1/std."""
+
+    t: np.ndarray
+    y: np.ndarray
+    w: np.ndarray
+
+
+class _Problem:
+    """Weighted residuals (M,) of the free parameters x (session units), with a parallel Jacobian."""
+
+    def __init__(self, params, table: list[Parameter], motion, data: _Data, motion_clock, pool):
+        self.params, self.table, self.motion, self.data, self.pool = params, table, motion, data, pool
+        self.clock = motion_clock  # (offset_s, drift_ppm) of a log motion, None otherwise
+        self.free = [p for p in table if p.free]
+        self.mask = np.isfinite(data.y) & (data.w > 0)
+        self.x_scale = np.array([max(abs(p.value), _typical(p)) for p in self.free])
+        self.steps = FD_REL * self.x_scale
+        self._cache: tuple[np.ndarray, np.ndarray] | None = None
+        self.n_simulations = 0  # counted on the calling thread only
+
+    def simulate(self, x: np.ndarray) -> np.ndarray:
+        """Simulated angles (N, 4) deg; NaN where the integration failed."""
+        model, q0, qd0, dt = apply_values(self.params, self.table, {p.name: v for p, v in zip(self.free, x)})
+        motion = self.motion if self.clock is None else self.motion.retimed(self.clock[0] + dt, self.clock[1])
+        try:
+            return np.degrees(simulate(model, motion, q0, qd0, self.data.t, rtol=SIM_TOL, atol=SIM_TOL,
+                                       with_forces=False).q)
+        except StageError as exc:  # a wild trial point: score it badly rather than stop the fit
+            log.debug("fit: trial simulation failed (%s)", exc)
+            return np.full(self.data.y.shape, np.nan)
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        if self._cache is not None and np.array_equal(self._cache[0], x):
+            return self._cache[1]
+        r = self._weighted(self.simulate(x))
+        self.n_simulations += 1
+        self._cache = (x.copy(), r)
+        return r
+
+    def _weighted(self, sim: np.ndarray) -> np.ndarray:
+        r = ((sim - self.data.y) * self.data.w)[self.mask]
+        return np.nan_to_num(r, nan=1e3)
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        """(M, n_free) forward differences, stepping inward at an upper bound."""
+        f0 = self.residuals(x)
+        steps = np.array([-h if xi + h > p.upper else h for xi, h, p in zip(x, self.steps, self.free)])
+        trials = [x + np.eye(x.size)[i] * steps[i] for i in range(x.size)]
+        cols = list(self.pool.map(lambda xt: self._weighted(self.simulate(xt)), trials))
+        self.n_simulations += len(trials)
+        return np.stack([(c - f0) / h for c, h in zip(cols, steps)], axis=1)
+
+
+def _typical(p: Parameter) -> float:
+    if p.name.startswith("rig.") and p.name.endswith("_cable_m"):
+        return p.value
+    return next(size for prefix, size in TYPICAL if p.name.startswith(prefix))
+
+
+def fit_session(session, aligned: pd.DataFrame, platform_log: PlatformLog | None, alignment: dict | None) -> FitResult:
+    """Fit the free parameters of session.fit to ``aligned`` (angles.csv columns + roll_deg, pitch_deg)."""
+    started = time.perf_counter()
+    data = _window(session, aligned)
+    motion, clock, source, smoothing = _motion(session, platform_log, alignment, data)
+    if clock is not None:
+        data = _covered(data, platform_log, *clock)
+    params = params_from_session(session)
+    q0, qd0 = _initial_state(data)
+    table = free_parameters(session, parameter_table(params, q0, qd0), clock is not None)
+    if not any(p.free for p in table):
+        raise StageError(f"{session.toml_path}: key 'fit.free': no free parameter left to fit")
+    with ThreadPoolExecutor(N_THREADS) as pool:
+        problem, res, counts = _solve(_Problem(params, table, motion, data, clock, pool))
+    std, corr = _uncertainty(res)
+    fitted = [replace(p, value=float(v)) for p, v in zip(problem.free, res.x)]
+    table = [next((f for f in fitted if f.name == p.name), p) for p in table]
+    sim = problem.simulate(res.x)
+    info = {"cost": float(res.cost), **{k: int(v) for k, v in counts.items()}, "status": int(res.status),
+            "message": str(res.message), "loss": "soft_l1", "f_scale": F_SCALE, "n_samples": int(problem.mask.sum()),
+            "window_s": [float(data.t[0]), float(data.t[-1])], "excitation": source,
+            "excitation_smoothing": smoothing,
+            "alignment_offset_s": None if clock is None else clock[0],
+            "wall_s": time.perf_counter() - started}
+    log.info("fit: %d free parameters, cost %.4g, %d simulations, %.2f s", len(fitted), res.cost,
+             info["n_simulations"], info["wall_s"])
+    return _result(table, dict(zip([p.name for p in fitted], std)), corr, data, sim, info)
+
+
+def _solve(problem: _Problem):
+    """Bounded robust least squares, coarse pass first when the window is long.
+
+    Returns the problem, the final least_squares result and the evaluation counts of both passes.
+    """
+    x = np.array([p.value for p in problem.free])
+    bounds = (np.array([p.lower for p in problem.free]), np.array([p.upper for p in problem.free]))
+    d = problem.data
+    counts = {"nfev": 0, "njev": 0, "n_simulations": 0}
+    if d.t[-1] - d.t[0] > 2 * COARSE_WINDOW_S:
+        short = d.t <= d.t[0] + COARSE_WINDOW_S
+        coarse = _Problem(problem.params, problem.table, problem.motion, _Data(d.t[short], d.y[short], d.w[short]),
+                          problem.clock, problem.pool)
+        first = least_squares(coarse.residuals, x, jac=coarse.jacobian, bounds=bounds, method="trf",
+                              loss="soft_l1", f_scale=F_SCALE, x_scale=problem.x_scale, ftol=COARSE_FTOL)
+        x = first.x
+        counts = {"nfev": first.nfev, "njev": first.njev or 0, "n_simulations": coarse.n_simulations}
+    res = least_squares(problem.residuals, x, jac=problem.jacobian, bounds=bounds, method="trf", loss="soft_l1",
+                        f_scale=F_SCALE, x_scale=problem.x_scale, ftol=FTOL)
+    counts = {"nfev": counts["nfev"] + res.nfev, "njev": counts["njev"] + (res.njev or 0),
+              "n_simulations": counts["n_simulations"] + problem.n_simulations}
+    return problem, res, counts
+
+
+def _window(session, aligned: pd.DataFrame) -> _Data:
+    """Samples inside session.fit.window_s (default: the whole record), sorted by time."""
+    missing = [c for c in ("t_s", *(f"{a}_deg" for a in ANGLES)) if c not in aligned.columns]
+    if missing:
+        raise DataError(f"aligned.csv: missing column(s) {', '.join(missing)}")
+    frame = aligned.sort_values("t_s")
+    t = frame["t_s"].to_numpy(float)
+    lo, hi = session.fit.window_s or (t.min(), t.max())
+    keep = (t >= lo) & (t <= hi)
+    if keep.sum() < 10:
+        raise StageError(f"{session.toml_path}: key 'fit.window_s': fewer than 10 samples in [{lo:g}, {hi:g}] s")
+    y = frame[[f"{a}_deg" for a in ANGLES]].to_numpy(float)[keep]
+    std = np.column_stack([frame[f"{a}_std_deg"].to_numpy(float) if f"{a}_std_deg" in frame else np.full(t.size, np.nan)
+                           for a in ANGLES])[keep]
+    std = np.where(np.isfinite(std), std, np.nanmedian(std) if np.isfinite(std).any() else 0.1)
+    return _Data(t[keep], y, 1.0 / np.maximum(std, STD_FLOOR_DEG))
+
+
+def _motion(session, platform_log, alignment, data: _Data):
+    """(motion, (offset_s, drift_ppm) or None, label, log smoothing summary or None).
+
+    The aligned log (denoised, fit_motion.py), else [simulation.excitation], else still.
+    """
+    if platform_log is not None and alignment and alignment.get("offset_s") is not None:
+        offset, drift = float(alignment["offset_s"]), float(alignment.get("drift_ppm") or 0.0)
+        motion, smoothing = excitation_motion(platform_log, offset, drift, data.t[0], data.t[-1])
+        return motion, (offset, drift), "platform_log", smoothing
+    if platform_log is not None:
+        log.warning("%s: fit without an alignment; the platform log is not used", session.toml_path)
+    if not session.simulation.excitation.is_zero:
+        return sinusoidal_motion(session.simulation.excitation), None, "simulation.excitation", None
+    return still_motion(), None, "still", None
+
+
+def _covered(data: _Data, platform_log: PlatformLog, offset: float, drift: float) -> _Data:
+    c0, c1 = check_coverage(platform_log, data.t[0], data.t[-1], offset, drift)
+    keep = (data.t >= c0) & (data.t <= c1)
+    return _Data(data.t[keep], data.y[keep], data.w[keep])
+
+
+def _initial_state(data: _Data) -> tuple[np.ndarray, np.ndarray]:
+    """Angles (4,) deg and rates (4,) deg/s at data.t[0] from a cubic through the first samples."""
+    q0, qd0 = np.zeros(4), np.zeros(4)
+    head = data.t <= data.t[0] + INITIAL_WINDOW_S
+    for i in range(4):
+        ok = head & np.isfinite(data.y[:, i])
+        if ok.sum() >= 6:
+            c = np.polyfit(data.t[ok] - data.t[0], data.y[ok, i], 3)
+            q0[i], qd0[i] = c[3], c[2]
+    return q0, qd0
+
+
+def _uncertainty(res) -> tuple[np.ndarray, np.ndarray]:
+    """Std (n,) and correlation (n, n) of the free parameters from the robust-scaled Jacobian."""
+    J = res.jac
+    dof = max(J.shape[0] - J.shape[1], 1)
+    cov = np.linalg.pinv(J.T @ J) * (2.0 * res.cost / dof)
+    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(std, std)
+    return std, np.nan_to_num(corr)
+
+
+def _result(table, std, corr, data: _Data, sim: np.ndarray, info: dict) -> FitResult:
+    """Metrics, swing numbers and whiteness per measured angle, and the two output tables."""
+    metrics, swing, white = {}, {}, {}
+    for i, a in enumerate(ANGLES):
+        ok = np.isfinite(data.y[:, i]) & np.isfinite(sim[:, i])
+        if ok.sum() < 10:
+            metrics[a] = swing[a] = white[a] = None
+            continue
+        metrics[a] = angle_metrics(data.y[ok, i], sim[ok, i])
+        swing[a] = swing_metrics(data.t[ok], data.y[ok, i], sim[ok, i])
+        white[a] = whiteness(data.y[ok, i] - sim[ok, i])
+    simulation = pd.DataFrame({"t_s": data.t, **{f"{a}_deg": sim[:, i] for i, a in enumerate(ANGLES)}})
+    residuals = pd.DataFrame({"t_s": data.t, **{f"{a}_residual_deg": data.y[:, i] - sim[:, i]
+                                                 for i, a in enumerate(ANGLES)}})
+    return FitResult(table, std, corr, metrics, swing, white, simulation, residuals, info)

@@ -1,0 +1,96 @@
+"""Clock alignment from the tracked pivot/deck markers against a synthetic platform log."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+
+import align_fit_synth as synth
+from pipeline.align import estimate_alignment
+from pipeline.errors import DataError, StageError
+from pipeline.platform_log import read_platform_log
+
+OFFSET_S, DRIFT_PPM = 3.217, 40.0
+
+
+def _setup(tmp_path, duration_s=30.0, log_span=(-5.0, 75.0), extra_toml="", **kw):
+    """Session, 200 Hz log on the platform clock, tracks on the camera clock; returns (session, tracks, log)."""
+    session = synth.write_session(tmp_path, extra_toml)
+    log_kw = {k: kw[k] for k in ("amplitude", "pose") if k in kw}
+    synth.platform_log_frame(*log_span, **log_kw).to_csv(tmp_path / "platform.csv", index=False)
+    t_cam = np.arange(0.0, duration_s, synth.FRAME_S)
+    tracks = synth.platform_tracks(t_cam, OFFSET_S, DRIFT_PPM, **kw)
+    return session, tracks, read_platform_log(tmp_path / "platform.csv")
+
+
+def test_auto_recovers_offset_and_drift(tmp_path):
+    # 60 s: with 0.3 px noise the drift's 1-sigma is ~7 ppm here, ~16 ppm at 30 s (docs/alignment.md)
+    session, tracks, plog = _setup(tmp_path, duration_s=60.0)
+    result = estimate_alignment(session, tracks, {"cam0": synth.camera()}, plog)
+    out = result.to_json()
+    assert out["method"] == "auto"
+    assert abs(out["offset_s"] - OFFSET_S) < 2e-3
+    assert abs(out["drift_ppm"] - DRIFT_PPM) < 20.0
+    assert abs(out["offset_s"] - OFFSET_S) < 3 * out["offset_std_s"] + 1e-4
+    assert abs(out["drift_ppm"] - DRIFT_PPM) < 3 * out["drift_std_ppm"]
+    assert 0.0 < out["quality"] <= 1.0 and out["covers"] is True
+    assert out["residual_px"] == pytest.approx(0.3 * np.sqrt(2), rel=0.3)  # per-sample norm of 2-D 0.3 px noise
+
+
+def test_offset_found_far_from_the_search_centre(tmp_path):
+    session, tracks, plog = _setup(tmp_path, extra_toml="[alignment]\noffset_s = 15.0\nsearch_s = 14.0\n")
+    result = estimate_alignment(session, tracks, {"cam0": synth.camera()}, plog)
+    assert abs(result.offset_s - OFFSET_S) < 2e-3
+
+
+def test_manual_takes_the_session_numbers(tmp_path):
+    manual = "[alignment]\nmethod = \"manual\"\noffset_s = 1.5\ndrift_ppm = -7.0\n"
+    session, tracks, plog = _setup(tmp_path, extra_toml=manual)
+    out = estimate_alignment(session, tracks, {"cam0": synth.camera()}, plog).to_json()
+    assert (out["method"], out["offset_s"], out["drift_ppm"]) == ("manual", 1.5, -7.0)
+    assert out["offset_std_s"] == 0.0 and out["drift_std_ppm"] == 0.0 and out["quality"] is None
+
+
+def test_no_log_gives_method_none(tmp_path):
+    session, tracks, _ = _setup(tmp_path)
+    out = estimate_alignment(session, tracks, {"cam0": synth.camera()}, None).to_json()
+    assert out["method"] == "none"
+    assert all(out[k] is None for k in ("offset_s", "offset_std_s", "drift_ppm", "drift_std_ppm", "quality"))
+
+
+def test_still_platform_is_a_stage_error(tmp_path):
+    session, tracks, plog = _setup(tmp_path, amplitude=0.002)
+    with pytest.raises(StageError, match="too weak to align"):
+        estimate_alignment(session, tracks, {"cam0": synth.camera()}, plog)
+
+
+def test_periodic_excitation_is_ambiguous(tmp_path):
+    def sine(t):  # one pure 4 s roll: every 4 s of offset fits as well
+        return 4.0 * np.sin(2 * np.pi * np.asarray(t) / 4.0), 0.0 * np.asarray(t)
+
+    session, tracks, plog = _setup(tmp_path, pose=sine)
+    with pytest.raises(StageError, match="no clear clock offset"):
+        estimate_alignment(session, tracks, {"cam0": synth.camera()}, plog)
+
+
+def test_log_not_covering_the_video_names_the_file(tmp_path):
+    session, tracks, plog = _setup(tmp_path, log_span=(-30.0, 5.0))
+    with pytest.raises(DataError, match=r"platform\.csv.*does not cover camera time"):
+        estimate_alignment(session, tracks, {"cam0": synth.camera()}, plog)
+
+
+def test_log_covering_most_of_the_video_warns_and_aligns(tmp_path, caplog):
+    session, tracks, plog = _setup(tmp_path, log_span=(-5.0, OFFSET_S + 28.5))
+    with caplog.at_level(logging.WARNING):
+        out = estimate_alignment(session, tracks, {"cam0": synth.camera()}, plog).to_json()
+    assert "does not cover camera time" in caplog.text
+    assert out["covers"] is False and out["covered_s"][1] == pytest.approx(28.5 - OFFSET_S + OFFSET_S, abs=0.05)
+    assert abs(out["offset_s"] - OFFSET_S) < 2e-3
+
+
+def test_no_platform_marker_tracked_is_a_stage_error(tmp_path):
+    session, tracks, plog = _setup(tmp_path)
+    with pytest.raises(StageError, match="manual"):
+        estimate_alignment(session, tracks[tracks["marker"] == "hook"], {"cam0": synth.camera()}, plog)

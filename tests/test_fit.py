@@ -1,0 +1,102 @@
+"""The grey-box fit on synthetic sessions with a known truth (model-simulated angles + noise)."""
+
+from __future__ import annotations
+
+import json
+import logging
+
+import numpy as np
+import pytest
+
+import align_fit_synth as synth
+from pipeline.errors import SessionError
+from pipeline.fit import fit_session
+from pipeline.io_utils import write_json_atomic
+from pipeline.model import log_motion, params_from_session, sinusoidal_motion, still_motion
+from pipeline.platform_log import read_platform_log
+from pipeline.session import ANGLES
+
+TRUTH = {"antiswing.k_l": 0.5, "rig.damping.theta1_n_m_s": 2.0, "rig.damping.psi1_n_m_s": 2.0,
+         "rig.damping.theta2_n_m_s": 0.5, "rig.damping.psi2_n_m_s": 0.5}
+GUESS = synth.ANTISWING_TOML.format(k_l=0.3, c1=1.0, p1=1.0, c2=0.3)
+
+
+def _sessions(tmp_path, free: str, truth_toml=None, guess_toml=GUESS, double=True):
+    truth = synth.write_session(tmp_path / "truth", truth_toml or synth.ANTISWING_TOML.format(
+        k_l=0.5, c1=2.0, p1=2.0, c2=0.5), double=double)
+    guess = synth.write_session(tmp_path / "guess", guess_toml + f"\n[fit]\nfree = {free}\n", double=double)
+    return truth, guess
+
+
+def test_fit_recovers_k_l_damping_and_state(tmp_path):
+    truth_s, guess_s = _sessions(tmp_path, '["damping", "k_l", "initial_state"]')
+    truth = params_from_session(truth_s)
+    t = np.arange(0.0, 30.0, synth.FRAME_S)
+    aligned = synth.measured_angles(truth, sinusoidal_motion(truth_s.simulation.excitation), [10] * 4, [0] * 4, t)
+    result = fit_session(guess_s, aligned, None, None)
+    out = result.to_json()
+    par = out["parameters"]
+    assert par["antiswing.k_l"]["value"] == pytest.approx(0.5, rel=0.05)
+    for name, value in TRUTH.items():
+        assert par[name]["value"] == pytest.approx(value, rel=0.2), name
+    for name in ("antiswing.k_l", "rig.damping.theta1_n_m_s", "simulation.initial_deg.theta1"):
+        truth_value = TRUTH.get(name, 10.0)
+        assert abs(par[name]["value"] - truth_value) < 2 * par[name]["std"], name
+    assert all(out["metrics"][a]["fit_percent"] >= 95.0 for a in ANGLES)
+    assert all(out["metrics"][a]["rmse_deg"] == pytest.approx(0.05, rel=0.2) for a in ANGLES)  # the noise level
+    # contract shape: bounds, fixed parameters, correlation, whiteness, swing numbers, tables
+    assert par["rig.main_cable_m"] == {"value": 1.0, "std": 0.0, "bounds": [0.8, 1.2], "free": False}
+    n_free = sum(p["free"] for p in par.values())
+    corr = np.array(out["correlation"]["matrix"])
+    assert corr.shape == (n_free, n_free) and np.allclose(np.diag(corr), 1.0)
+    assert 0.5 <= out["whiteness"]["theta1"]["fraction_inside"] <= 1.0
+    assert out["swing"]["theta1"]["swing_reduction_percent_simulated"] == pytest.approx(
+        out["swing"]["theta1"]["swing_reduction_percent_measured"], abs=5.0)
+    assert list(result.simulation.columns) == ["t_s", *(f"{a}_deg" for a in ANGLES)]
+    assert np.allclose(result.simulation["t_s"], t) and len(result.residuals) == t.size
+    write_json_atomic(tmp_path / "fit.json", out)  # numpy numbers and infinite bounds must serialise
+    back = json.loads((tmp_path / "fit.json").read_text())
+    assert back["parameters"]["antiswing.k_l"]["bounds"] == [0.0, None]
+
+
+def test_fit_driven_by_the_aligned_log_finds_a_residual_offset(tmp_path):
+    offset, drift = 3.217, 40.0
+    truth_s, guess_s = _sessions(tmp_path, '["k_l", "initial_state", "fit.time_offset_s"]',
+                                 guess_toml=synth.ANTISWING_TOML.format(k_l=0.3, c1=2.0, p1=2.0, c2=0.5))
+    # truth driven by the exact (noise-free, dense) sea; the fit sees a noisy 50 Hz log of it
+    synth.platform_log_frame(-5.0, 30.0, rate_hz=400.0, noise_deg=0.0).to_csv(tmp_path / "exact.csv", index=False)
+    exact = log_motion(read_platform_log(tmp_path / "exact.csv"), offset, drift, lam=1e-12)
+    synth.platform_log_frame(-5.0, 30.0, rate_hz=50.0).to_csv(tmp_path / "platform.csv", index=False)
+    plog = read_platform_log(tmp_path / "platform.csv")
+    t = np.arange(0.0, 20.0, synth.FRAME_S)
+    aligned = synth.measured_angles(params_from_session(truth_s), exact, [5] * 4, [0] * 4, t)
+    alignment = {"offset_s": offset + 0.01, "drift_ppm": drift}  # a 10 ms alignment error for the fit to find
+    out = fit_session(guess_s, aligned, plog, alignment).to_json()
+    dt = out["parameters"]["fit.time_offset_s"]
+    assert abs(dt["value"] + 0.01) < max(2 * dt["std"], 2e-3)
+    assert out["parameters"]["antiswing.k_l"]["value"] == pytest.approx(0.5, rel=0.05)
+    assert out["excitation"] == "platform_log" and out["alignment_offset_s"] == pytest.approx(offset + 0.01)
+    assert all(out["metrics"][a]["fit_percent"] >= 95.0 for a in ANGLES)
+
+
+def test_free_swing_single_pendulum_keeps_k_l_fixed(tmp_path, caplog):
+    free_swing = "[rig.damping]\ntheta1_n_m_s = {c}\npsi1_n_m_s = {c}\n"
+    truth_s, guess_s = _sessions(tmp_path, '["damping", "k_l", "initial_state"]', free_swing.format(c=3.0),
+                                 free_swing.format(c=1.0), double=False)
+    t = np.arange(0.0, 20.0, synth.FRAME_S)
+    aligned = synth.measured_angles(params_from_session(truth_s), still_motion(), [8, 5, 0, 0], [0, 3, 0, 0], t)
+    with caplog.at_level(logging.WARNING):
+        out = fit_session(guess_s, aligned, None, None).to_json()
+    assert "antiswing.k_l stays fixed because antiswing is disabled" in caplog.text
+    par = out["parameters"]
+    assert par["antiswing.k_l"]["free"] is False and "rig.damping.theta2_n_m_s" not in par
+    assert par["rig.damping.theta1_n_m_s"]["value"] == pytest.approx(3.0, rel=0.2)
+    assert out["metrics"]["theta2"] is None and out["metrics"]["theta1"]["fit_percent"] >= 95.0
+
+
+def test_unknown_free_parameter_names_the_key(tmp_path):
+    truth_s, guess_s = _sessions(tmp_path, '["rig.damping.theta9_n_m_s"]')
+    aligned = synth.measured_angles(params_from_session(truth_s), still_motion(), [5] * 4, [0] * 4,
+                                    np.arange(0.0, 1.0, synth.FRAME_S))
+    with pytest.raises(SessionError, match=r"session\.toml: key 'fit\.free'.*theta9"):
+        fit_session(guess_s, aligned, None, None)

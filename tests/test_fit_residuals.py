@@ -1,0 +1,34 @@
+"""fit %, metrics and residual whiteness as the fit reports them."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.fit_residuals import angle_metrics, swing_metrics, whiteness
+
+
+def test_angle_metrics_follow_the_contract():
+    y = np.array([1.0, -1.0, 1.0, -1.0])
+    y_hat = np.array([0.5, -1.0, 1.0, -1.0])
+    m = angle_metrics(y, y_hat)
+    assert m["fit_percent"] == pytest.approx(100 * (1 - 0.5 / 2.0))  # ||y - y_hat|| = 0.5, ||y - mean|| = 2
+    assert m["rmse_deg"] == pytest.approx(0.25) and m["max_abs_deg"] == pytest.approx(0.5)
+
+
+def test_whiteness_tells_white_from_coloured():
+    rng = np.random.default_rng(0)
+    white = whiteness(rng.normal(size=2000))
+    coloured = whiteness(np.sin(np.arange(2000) * 0.05) + 0.1 * rng.normal(size=2000))
+    assert white["band_99"] == pytest.approx(2.576 / np.sqrt(2000))
+    assert white["fraction_inside"] >= 0.9 and coloured["fraction_inside"] < 0.1
+    assert len(white["acf"]) == len(white["lags"]) == 40
+
+
+def test_swing_metrics_same_definition_for_both():
+    t = np.arange(0, 60, 0.03)
+    decaying = 10 * np.exp(-t / 10) * np.sin(2 * np.pi * t / 2)
+    out = swing_metrics(t, decaying, decaying)
+    assert out["swing_reduction_percent_measured"] == out["swing_reduction_percent_simulated"]
+    assert out["swing_reduction_percent_measured"] > 95.0
+    assert 0 < out["settling_time_s_measured"] < 60

@@ -1,0 +1,78 @@
+"""The platform log reader: contract columns, garbled rows, irregular real logs, coverage."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.errors import DataError
+from pipeline.platform_log import check_coverage, read_platform_log
+
+REAL = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "floating_platform_motion"
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path
+
+
+def test_garbled_rows_are_dropped_with_a_warning(tmp_path, caplog):
+    p = _write(tmp_path / "platform.csv", "t_s,roll_deg,pitch_deg,extra\n0,1,2,x\n0.1,bad,2,x\n0.2,1.5,2,x\n"
+               "0.3,nan,2,x\n0.4,2,2,x\n0.5,2.5,2.5,x\n")
+    with caplog.at_level(logging.WARNING):
+        log = read_platform_log(p)
+    assert "2 garbled or non-finite rows dropped" in caplog.text and "platform.csv" in caplog.text
+    np.testing.assert_allclose(log.t_s, [0, 0.2, 0.4, 0.5])
+    np.testing.assert_allclose(np.degrees(log.roll), [1, 1.5, 2, 2.5])
+    assert np.all(log.yaw == 0) and np.all(log.heave == 0)
+
+
+def test_missing_column_names_file_and_column(tmp_path):
+    p = _write(tmp_path / "platform.csv", "t_s,roll_deg\n0,1\n1,2\n")
+    with pytest.raises(DataError, match=r"platform\.csv: missing column 'pitch_deg'"):
+        read_platform_log(p)
+
+
+def test_pose_at_interpolates_and_smoothed_keeps_slow_motion(tmp_path):
+    t = np.arange(0, 10, 0.005)
+    rng = np.random.default_rng(0)
+    frame = pd.DataFrame({"t_s": t, "roll_deg": 3 * np.sin(t) + rng.normal(0, 0.05, t.size), "pitch_deg": 0 * t,
+                          "heave_m": 0.1 * t})
+    frame.to_csv(tmp_path / "platform.csv", index=False)
+    log = read_platform_log(tmp_path / "platform.csv")
+    roll, _, _, tr = log.pose_at([2.0025])
+    assert tr[0, 2] == pytest.approx(0.20025)
+    smooth = log.smoothed(0.015)
+    err = np.degrees(smooth.pose_at(t[100:-100])[0]) - 3 * np.sin(t[100:-100])
+    assert np.std(err) < 0.5 * 0.05  # noise reduced, motion kept
+
+
+def test_check_coverage(tmp_path, caplog):
+    p = _write(tmp_path / "platform.csv", "t_s,roll_deg,pitch_deg\n" + "".join(f"{t},0,0\n" for t in range(10, 111)))
+    log = read_platform_log(p)
+    assert check_coverage(log, 0.0, 50.0, 20.0, 0.0) == (0.0, 50.0)
+    with caplog.at_level(logging.WARNING):
+        assert check_coverage(log, 0.0, 100.0, 15.0, 0.0) == (0.0, pytest.approx(95.0))
+    assert "[95.000, 100.000] s" in caplog.text
+    with pytest.raises(DataError, match=r"platform\.csv.*does not cover camera time \[0\.000, 30\.000\] s"):
+        check_coverage(log, 0.0, 100.0, -20.0, 0.0)
+
+
+@pytest.mark.realdata
+@pytest.mark.skipif(not REAL.exists(), reason="../shared/realdata absent")
+def test_real_floating_platform_log_reads(tmp_path):
+    raw = pd.read_csv(next(REAL.glob("*.csv")))
+    frame = raw.rename(columns={"roll": "roll_deg", "pitch": "pitch_deg", "yaw": "yaw_deg"})
+    frame.insert(0, "t_s", (raw["timeStamp"] - raw["timeStamp"].iloc[0]) / 1000.0)  # epoch ms -> s
+    frame.to_csv(tmp_path / "platform.csv", index=False)  # extra columns kept: the reader ignores them
+    log = read_platform_log(tmp_path / "platform.csv")
+    dt = np.diff(log.t_s)
+    assert log.t_s.size > 0.99 * len(raw) and 10.0 < 1.0 / np.median(dt) < 11.5
+    assert dt.std() > 1e-3  # irregular samples kept as they are
+    assert np.abs(np.diff(np.degrees(log.yaw))).max() < 20.0  # unwrapped: no 360 deg jumps
+    assert raw["yaw"].diff().abs().max() > 300.0  # the file does wrap at +-180 deg
+    assert np.degrees(log.roll).mean() == pytest.approx(raw["roll"].mean(), abs=1e-6)
