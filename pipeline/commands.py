@@ -106,7 +106,7 @@ def simulate(session_path: Path, out: Path | None, use_platform_log: bool) -> in
     from pipeline.platform_log import read_platform_log
     from pipeline.simulate import simulate_session, write_simulation_csv
 
-    session = load_session(session_path)
+    session = load_session(session_path, require_recording=False)
     platform_log = None
     if use_platform_log:
         if session.platform.log is None:

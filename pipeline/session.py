@@ -355,8 +355,12 @@ _CHECK = {
 }
 
 
-def load_session(path: str | Path) -> Session:
-    """Read SESSION/session.toml (or a path to the toml itself) into a validated Session."""
+def load_session(path: str | Path, require_recording: bool = True) -> Session:
+    """Read SESSION/session.toml (or a path to the toml itself) into a validated Session.
+
+    ``require_recording=False`` (for ``simulate``) accepts a session with no [[camera]]
+    and no hook marker: the model needs only [rig], [antiswing] and [simulation].
+    """
     path = Path(path)
     toml_path = path if path.suffix == ".toml" else path / "session.toml"
     folder = toml_path.parent
@@ -368,7 +372,7 @@ def load_session(path: str | Path) -> Session:
         raise SessionError(f"{toml_path}: cannot read ({exc})") from None
     except tomllib.TOMLDecodeError as exc:
         raise SessionError(f"{toml_path}: not valid TOML ({exc})") from None
-    return _build(raw, folder, toml_path)
+    return _build(raw, folder, toml_path, require_recording)
 
 
 def parse_session(raw: dict, folder: Path, toml_path: Path) -> Session:
@@ -386,7 +390,7 @@ def _sub(raw: dict, dotted: str):
     return node
 
 
-def _build(raw: dict, folder: Path, toml_path: Path) -> Session:
+def _build(raw: dict, folder: Path, toml_path: Path, require_recording: bool = True) -> Session:
     r = _Reader(toml_path)
     top_known = {"session", "rig", "antiswing", "platform", "alignment", "calibration", "camera",
                  "marker", "simulation", "fit"}
@@ -413,8 +417,8 @@ def _build(raw: dict, folder: Path, toml_path: Path) -> Session:
     board = Board(**board)
     if board.type == "charuco" and board.marker_m is None:
         raise r.fail("calibration.board.marker_m", "required for a charuco board")
-    cameras = _build_cameras(r, raw, folder)
-    markers = _build_markers(r, raw, rig)
+    cameras = _build_cameras(r, raw, folder, require_recording)
+    markers = _build_markers(r, raw, rig, require_recording)
     return Session(
         path=folder, toml_path=toml_path, name=s["name"] or folder.resolve().name, frame_interval_s=s["frame_interval_s"],
         notes=s["notes"], rig=rig, antiswing=antiswing,
@@ -452,9 +456,9 @@ def _array_of_tables(r: _Reader, raw: dict, key: str) -> list:
     return items
 
 
-def _build_cameras(r: _Reader, raw: dict, folder: Path) -> tuple[Camera, ...]:
+def _build_cameras(r: _Reader, raw: dict, folder: Path, required: bool) -> tuple[Camera, ...]:
     items = _array_of_tables(r, raw, "camera")
-    if not items:
+    if not items and required:
         raise r.fail("camera", "at least one [[camera]] is required")
     cameras, names = [], set()
     for i, item in enumerate(items):
@@ -503,7 +507,7 @@ def _timestamps_path(value: str | None, source: Path, folder: Path) -> Path | No
     return default if default.exists() else None
 
 
-def _build_markers(r: _Reader, raw: dict, rig: Rig) -> tuple[Marker, ...]:
+def _build_markers(r: _Reader, raw: dict, rig: Rig, required: bool) -> tuple[Marker, ...]:
     markers, names = [], set()
     for i, item in enumerate(_array_of_tables(r, raw, "marker")):
         m = r.table(item, "marker", f"marker[{i}]")
@@ -517,6 +521,8 @@ def _build_markers(r: _Reader, raw: dict, rig: Rig) -> tuple[Marker, ...]:
         markers.append(Marker(name=m["name"], role=m["role"], appearance=m["appearance"],
                               radius_m=m["radius_m"], bgr=m["bgr"], position_m=m["position_m"]))
     roles = [m.role for m in markers]
+    if not required:
+        return tuple(markers)
     if "hook" not in roles:
         raise r.fail("marker", "a [[marker]] with role = \"hook\" is required")
     if rig.is_double and "payload" not in roles:
@@ -555,4 +561,4 @@ def _build_fit(r: _Reader, raw: dict) -> Fit:
 
 def _is_parameter_name(name: str) -> bool:
     """A dotted session key that the fit can free one by one (e.g. 'rig.damping.theta1_n_m_s')."""
-    return name.startswith(("rig.", "antiswing.", "simulation.", "time_offset"))
+    return name.startswith(("rig.", "antiswing.", "simulation.", "time_offset", "fit.time_offset"))

@@ -108,3 +108,12 @@ def test_docs_list_every_schema_key_with_its_default():
                 assert "**required**" in row.group(0)
             elif default not in (None, ""):
                 assert f"`{default}`" in row.group(0), f"{table}.{key} default"
+
+
+def test_simulation_only_session_needs_no_camera_or_marker(write_session, example_toml):
+    text = example_toml.split("[[camera]]")[0] + "[simulation]\n" + example_toml.split("[simulation]\n")[1]
+    folder = write_session(text)
+    with pytest.raises(SessionError, match="camera"):
+        load_session(folder)
+    s = load_session(folder, require_recording=False)
+    assert s.cameras == () and s.markers == () and s.simulation.duration_s == 60.0
