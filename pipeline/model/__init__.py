@@ -21,10 +21,10 @@ from pipeline.model.crane import crane_points
 from pipeline.model.metrics import mechanical_energy, natural_frequencies, settling_time_s, swing_reduction_percent
 from pipeline.model.motion import PlatformMotion, log_motion, sinusoidal_motion, still_motion
 from pipeline.model.params import ModelParams, params_from_session
-from pipeline.model.simulator import SimResult, simulate
+from pipeline.model.simulator import SimResult, rig_rhs, simulate
 
 __all__ = [
     "ModelParams", "params_from_session", "PlatformMotion", "still_motion", "sinusoidal_motion", "log_motion",
-    "simulate", "SimResult", "crane_points", "natural_frequencies", "mechanical_energy",
+    "simulate", "rig_rhs", "SimResult", "crane_points", "natural_frequencies", "mechanical_energy",
     "swing_reduction_percent", "settling_time_s",
 ]

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.errors import InputError, StageError
+from pipeline.model.dynamics import accel
 from pipeline.model.integrator import STATUS_MAX_STEPS, STATUS_OK, integrate, sample_tensions
 from pipeline.model.motion import PlatformMotion
 from pipeline.model.params import ModelParams
@@ -65,3 +66,20 @@ def simulate(params: ModelParams, motion: PlatformMotion, q0, qd0, t_out, *, rto
     A = motion.point(params.A_S, t_out) if with_forces else np.full((t_out.size, 3), np.nan)
     info = dict(zip(("steps", "rejected", "events", "sliding_entries"), (int(v) for v in stats)))
     return SimResult(t=t_out, q=y[:, :4], qd=y[:, 4:], tensions=tensions, A=A, stats=info)
+
+
+def rig_rhs(t: float, x, u: PlatformMotion, params: ModelParams) -> np.ndarray:
+    """The model as a python-control style ``f(t, x, u, params)``: dx/dt (8,).
+
+    x (8,) = (q, q') rad and rad/s; u is the platform motion (the input). The tension law's
+    branch is the one the signs of psi1' and theta1' at x select; switching and Filippov
+    sliding are the integrator's business (:func:`simulate`), not this function's.
+    """
+    x = np.ascontiguousarray(x, dtype=float)
+    par, pts, clock, msin, breaks, coefs = model_tuple(params, u)
+    psi_mode = 1 if x[5] >= 0.0 else -1
+    th_mode = 1 if x[4] < 0.0 else 0  # cable C pulls only while theta1' < 0
+    qdd, tens = np.zeros(4), np.zeros(3)
+    accel(float(t), x, psi_mode, th_mode, par, pts, clock, msin, breaks, coefs, np.zeros((3, 6)),
+          np.zeros((4, 8)), qdd, tens)
+    return np.concatenate([x[4:], qdd])
