@@ -83,3 +83,16 @@ def test_interrupted_stage_keeps_previous_results_and_resumes(toy):
     fail["fail"] = False
     stages.run_stages(load_session(folder), out)
     assert calls == ["first", "second", "first", "second", "second"], "resumes at the interrupted stage"
+
+
+def test_atomic_write_leaves_no_temporary_and_readable_mode(tmp_path):
+    import os
+    import stat
+
+    from pipeline.io_utils import write_json_atomic
+
+    target = tmp_path / "out" / "a.json"
+    write_json_atomic(target, {"x": float("nan"), "y": 1})
+    assert target.read_text().strip().startswith("{") and '"x": null' in target.read_text()
+    assert stat.S_IMODE(os.stat(target).st_mode) & 0o044, "group/other can read results"
+    assert [p.name for p in target.parent.iterdir()] == ["a.json"]

@@ -1,0 +1,126 @@
+"""The error budget's prediction against the actual error on a synthetic session with known truth.
+
+The truth session is rendered by the same synthetic rig (a different noise seed, its own
+drops and jitter), run through track + reconstruct like a real one; the budget then only
+sees the results folder (tracks, angles, calibration), as in a real run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from fake_results import DT, cameras, write_session
+from pipeline.error_budget import estimate_error_budget
+from pipeline.error_budget_twin import Twin, exact_tracks, perturbed_calibration, render_twin
+from pipeline.io_utils import write_csv_atomic, write_json_atomic
+from pipeline.platform_log import read_platform_log
+from pipeline.reconstruct import reconstruct
+from pipeline.report.artifacts import platform_motion
+from pipeline.session import ANGLES, load_session
+from pipeline.synth.render import Imaging
+from pipeline.track import track_session
+from calibration.io import save_calibration
+
+N_FRAMES = 90  # 3.6 s at 25 fps
+TRUTH_READ_NOISE_DN = 30.0  # noisier than the twin's default: the budget must find the noise from the tracks
+ALIGNMENT = {"offset_s": 0.0, "offset_std_s": 0.0, "drift_ppm": 0.0, "drift_std_ppm": 0.0, "method": "manual",
+             "quality": 1.0}
+
+
+def truth_rad(t):
+    """Known swing: (N,) s -> (N, 4) rad."""
+    amp = np.radians([9.0, 6.0, 12.0, 7.0])
+    return amp * np.exp(-0.1 * t[..., None]) * np.sin(2 * np.pi * np.array([0.55, 0.5, 0.8, 0.75]) * t[..., None]
+                                                     + np.array([0.3, 1.0, 0.2, 0.9]))
+
+
+def _frame_pattern(rng):
+    """Counters with a few dropped frames and times with 1 ms jitter (DataFrame frame, t_s)."""
+    k = np.arange(N_FRAMES)
+    k = k[~np.isin(k, rng.choice(np.arange(5, N_FRAMES - 5), 4, replace=False))]
+    return pd.DataFrame({"frame": k, "t_s": k * DT + rng.normal(0, 0.001, k.size)})
+
+
+@pytest.fixture(scope="module")
+def synthetic_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("budget")
+    cams = cameras(image_size=(640, 480), focal_px=380.0, rms_px=0.0)
+    folder = write_session(root / "s", n_frames=N_FRAMES, cams=cams)
+    session = load_session(folder)
+    cals = {c.camera: c for c in cams}
+    rng = np.random.default_rng(3)
+    for c in session.cameras:
+        shutil.rmtree(c.source)
+    twin = Twin(session, cals, platform_motion(session, ALIGNMENT), truth_rad,
+                {c.name: _frame_pattern(rng) for c in session.cameras}, {c.name: 0.004 for c in session.cameras},
+                {c.name: False for c in session.cameras})
+    render_twin(twin, folder, Imaging(read_noise_dn=TRUTH_READ_NOISE_DN), seed=11)
+    session = load_session(folder)
+    tracks = track_session(session, cals)
+    plog = read_platform_log(session.platform.log)
+    angles = reconstruct(session, tracks, cals, plog, ALIGNMENT).angles
+    results = folder / "results"
+    for c in cams:
+        save_calibration(c, results / "calibration" / f"{c.camera}.json")
+    write_csv_atomic(results / "tracks.csv", tracks)
+    write_csv_atomic(results / "angles.csv", angles)
+    write_json_atomic(results / "alignment.json", ALIGNMENT)
+    return session, twin, results, angles
+
+
+def test_budget_predicts_the_actual_error_within_1_5x(synthetic_run):
+    session, _, results, angles = synthetic_run
+    budget = estimate_error_budget(session, results, twin_duration_s=10.0, calibration_draws=1, seed=5)
+    t = angles["t_s"].to_numpy()
+    keep = (t >= t[0] + budget["trim_s"]) & (t <= t[-1] - budget["trim_s"])
+    truth = np.degrees(truth_rad(t[keep]))
+    for i, a in enumerate(ANGLES):
+        actual = float(np.sqrt(np.mean((angles[f"{a}_deg"].to_numpy()[keep] - truth[:, i]) ** 2)))
+        predicted = budget["angles"][a]["total_deg"]
+        assert actual / 1.5 <= predicted <= 1.5 * actual, (a, predicted, actual)
+    assert set(budget["angles"]["theta1"]["sources"]) == {"pixel_noise", "calibration", "sphere_bias",
+                                                          "motion_blur", "timing_jitter", "dropped_frames"}
+    assert budget["angles"]["theta1"]["sources"]["calibration"] == 0.0  # rms_px 0: an exact calibration
+    assert budget["n_frames"] == sum(N_FRAMES - 4 for _ in session.cameras)
+    assert budget["measurement_share"] == {}  # no fit: nothing to compare with
+    json.dumps(budget)  # JSON-serialisable as is
+
+
+def test_exact_tracks_toggle_each_effect(synthetic_run):
+    _, twin, _, _ = synthetic_run
+    base = exact_tracks(twin)
+    assert len(base) == 2 * 2 * N_FRAMES and (base["status"] == "ok").all()
+    dropped = exact_tracks(twin, drops=True)
+    assert len(dropped) == 2 * 2 * (N_FRAMES - 4)
+    jit = exact_tracks(twin, jitter=True)
+    assert not np.allclose(jit["t_s"], base["t_s"]) and np.allclose(jit["t_s"], base["t_s"], atol=0.006)
+    blur = exact_tracks(twin, blur=True)
+    shift = np.hypot(blur["u_px"] - base["u_px"], blur["v_px"] - base["v_px"])
+    assert 0 < shift.max() < 0.5  # averaging a 4 ms exposure moves the centroid by a fraction of a pixel
+    noisy = exact_tracks(twin, sigma_px={"cam0": 0.3, "cam1": 0.3}, rng=np.random.default_rng(0))
+    assert np.std(noisy["u_px"] - base["u_px"]) == pytest.approx(0.3, rel=0.15)
+
+
+def test_calibration_draws_follow_the_stated_std_and_the_pose_compensates():
+    cal = cameras(rms_px=0.4)[0]
+    cal.extra = {"quality": {"std": {"fx": 2.0, "fy": 2.0, "cx": 1.0, "cy": 1.0}, "extrinsics_rms_px": 0.0}}
+    grid = np.stack(np.meshgrid(*[np.linspace(-0.3, 0.3, 3)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    ref = grid + np.array([1.18, 0.0, 1.5])
+    rng = np.random.default_rng(1)
+    draws = [perturbed_calibration(cal, rng, ref) for _ in range(200)]
+    assert np.std([d.K[0, 0] - cal.K[0, 0] for d in draws]) == pytest.approx(2.0, rel=0.15)
+    assert all(np.array_equal(d.dist, cal.dist) for d in draws)
+    # with no pose noise, the re-solved pose keeps the reference points where they were,
+    # far better than the raw 1 px shift of cx alone
+    worst = max(np.abs(d.project(ref) - cal.project(ref)).max() for d in draws)
+    assert worst < 0.5
+    noisy = [perturbed_calibration(dataclasses.replace(cal, extra={"quality": {"extrinsics_rms_px": 0.4}}),
+                                   rng, ref) for _ in range(200)]
+    spread = np.std([np.linalg.norm(d.rvec - cal.rvec) for d in noisy])
+    assert 0 < spread < 3 * 0.4 / cal.K[0, 0]

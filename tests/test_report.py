@@ -1,0 +1,72 @@
+"""The HTML report: every section, embedded figures only, fit numbers shown, missing artifacts explained."""
+
+from __future__ import annotations
+
+import base64
+import json
+import re
+
+import pytest
+
+from fake_results import write_results, write_session
+from pipeline.report import write_report
+from pipeline.session import load_session
+
+SECTION_IDS = ("session", "calibration", "tracking", "alignment", "overlay", "fit", "residuals", "swing", "budget")
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    root = tmp_path_factory.mktemp("rep")
+    session = load_session(write_session(root / "s"))
+    results = write_results(root / "s" / "results")
+    path = results / "report.html"
+    write_report(session, results, path)
+    return results, path.read_text(encoding="utf-8")
+
+
+def test_every_section_is_there_with_embedded_figures(report):
+    _, text = report
+    for key in SECTION_IDS:
+        assert f'<section id="{key}">' in text
+    images = re.findall(r'<img src="([^"]+)"', text)
+    # 4 overlays + platform + residuals + budget
+    assert len(images) == 7
+    for uri in images:
+        assert uri.startswith("data:image/png;base64,")
+        assert base64.b64decode(uri.split(",", 1)[1])[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "not available" not in text
+
+
+def test_no_external_references(report):
+    _, text = report
+    assert not re.search(r'(src|href)="(?!data:|#)', text)
+    assert "http://" not in text and "https://" not in text and "@import" not in text
+
+
+def test_fit_numbers_and_budget_come_from_the_artifacts(report):
+    results, text = report
+    fit = json.loads((results / "fit.json").read_text())
+    for name, p in fit["parameters"].items():
+        assert f"<td>{name}</td>" in text
+        if p["std"] is not None:
+            assert f"<td>{p['value']:.3g}</td><td>{p['std']:.3g}</td>" in text
+    assert f"<td>{fit['metrics']['psi1']['fit_percent']:.3g}</td>" in text
+    budget = json.loads((results / "error_budget.json").read_text())
+    assert f"<td>{100 * budget['measurement_share']['theta1']:.3g}</td>" in text
+    # tracking: cam0 hook has 25 frames, 23 ok, 1 rejected (k=5), 1 missing (k=10), 2 gaps of 1 frame
+    assert "<td>cam0</td><td>hook</td><td>25</td><td>23</td><td>1</td><td>1</td><td>2</td><td>1</td>" in text
+    # residual RMS of theta1 = |sim offset| = 0.5 deg
+    assert re.search(r"<td>theta1</td><td>0\.5</td><td>-0\.5</td>", text)
+
+
+def test_missing_artifacts_are_explained(tmp_path):
+    session = load_session(write_session(tmp_path / "s", double=False, with_log=False))
+    results = write_results(tmp_path / "s" / "results", double=False, with_fit=False, with_log=False)
+    (results / "tracks.csv").unlink()
+    write_report(session, results, results / "report.html")
+    text = (results / "report.html").read_text()
+    for what in ("Tracking", "The fit", "Residuals", "The error budget", "The simulated curves"):
+        assert f"<strong>{what} not available:</strong>" in text
+    assert "tracks.csv was not produced" in text
+    assert len(re.findall(r'<img src="data:image/png', text)) == 3  # theta1, psi1 overlays + platform
