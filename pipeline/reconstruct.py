@@ -20,6 +20,8 @@ from pipeline.model.geometry import rig_points
 from pipeline.platform_log import PlatformLog
 from pipeline.reconstruct_inputs import (PlatformPose, Timeline, build_timeline, measurement_rows,
                                          pixel_noise_guess, usable_alignment)
+from pipeline.reconstruct_std import board_corners, parameter_cov
+from pipeline.reconstruct_std import calibration_std as calibration_std_of
 from pipeline.session import ANGLES, Session
 from pipeline.ukf_filter import FilterSetup, run_filter, smooth, tune_noise
 from pipeline.ukf_model import ROLES, MarkerProjector, StateLayout, initial_angles, on_upper_branch
@@ -27,8 +29,11 @@ from pipeline.ukf_model import ROLES, MarkerProjector, StateLayout, initial_angl
 log = logging.getLogger(__name__)
 
 ANGLE_COLUMNS = [f"{a}_deg" for a in ANGLES]
-STD_COLUMNS = [f"{a}_std_deg" for a in ANGLES]
-COLUMNS = ["t_s", *ANGLE_COLUMNS, *STD_COLUMNS, "status"]
+STD_COLUMNS = [f"{a}_std_deg" for a in ANGLES]  # total: sqrt(std_filter^2 + std_calib^2)
+FILTER_STD_COLUMNS = [f"{a}_std_filter_deg" for a in ANGLES]  # extension: the smoother's own std
+CALIB_STD_COLUMNS = [f"{a}_std_calib_deg" for a in ANGLES]  # extension: the calibration's share
+CONTRACT_COLUMNS = ["t_s", *ANGLE_COLUMNS, *STD_COLUMNS, "status"]
+COLUMNS = [*CONTRACT_COLUMNS, *FILTER_STD_COLUMNS, *CALIB_STD_COLUMNS]
 
 Q_PIVOT = 0.05  # m^2/s^3, white acceleration of A: sea-state 6 roll moves a 2.2 m boom tip by ~0.3 m²/s² rms
 TUNE_EVENTS = 200  # events used to tune the noise (about 3 s of two cameras)
@@ -60,12 +65,13 @@ class Reconstruction:
 
 def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, CameraCalibration],
                 platform_log: PlatformLog | None = None, alignment: dict | None = None,
-                sphere_correction: bool = True) -> Reconstruction:
+                sphere_correction: bool = True, calibration_std: bool = True) -> Reconstruction:
     """Tracks (tracks.csv columns) -> smoothed angles with 1-sigma std on the nominal frame grid.
 
     A(t): from the platform log at t_platform = offset_s + (1 + drift_ppm 1e-6) t when a
     log and a numeric alignment are given; else fixed at rig.suspension_point_m, with a
-    filtered offset when a pivot marker is tracked.
+    filtered offset when a pivot marker is tracked. calibration_std: add the calibration's
+    share (pipeline/reconstruct_std.py) to the reported std.
     """
     rig = session.rig
     cameras = list(calibrations)
@@ -103,7 +109,15 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
             "n_used": run.n_used, "n_gated": run.n_gated, "n_reinit": run.n_reinit, "layout": layout}
     log.info("reconstruct: %d marker measurements used, %d gated as outliers, %d restarts; sigma_px %s",
              run.n_used, run.n_gated, run.n_reinit, ", ".join(f"{k} {v:.3f}" for k, v in info["sigma_px"].items()))
-    return _results(timeline, run, xs, Ps, A_nom, layout, rig, has_payload, pose, info)
+    e = timeline.grid_event
+    std_calib = np.zeros((len(e), layout.n_angles))
+    if calibration_std:
+        cam_roles = [np.unique(rows.loc[rows["cam"] == c, "role"].to_numpy()) for c in range(len(cameras))]
+        cam_roles = [r[r < 2] for r in cam_roles]  # hook, payload: the pivot does not carry the angles
+        covs = [parameter_cov(calibrations[c], board_corners(session, c)) for c in cameras]
+        std_calib = calibration_std_of(h, xs[e], A_nom[e], cam_roles, setup.sigma_px, covs)
+        log.info("reconstruct: calibration std (rms, deg) %s", np.round(np.degrees(np.sqrt(np.mean(std_calib**2, 0))), 4))
+    return _results(timeline, run, xs, Ps, std_calib, A_nom, layout, rig, has_payload, pose, info)
 
 
 BRANCH_SEPARATION_M = 0.05  # closer branches are within the filter's reach: no check
@@ -139,19 +153,22 @@ def _initial_state(g, cal: CameraCalibration, A: np.ndarray, layout: StateLayout
     return x0, np.diag(std**2)
 
 
-def _results(timeline: Timeline, run, xs, Ps, A_nom, layout: StateLayout, rig, has_payload, pose, info):
-    """Grid-row DataFrames and world-frame arrays from the smoothed states."""
+def _results(timeline: Timeline, run, xs, Ps, std_calib, A_nom, layout: StateLayout, rig, has_payload, pose, info):
+    """Grid-row DataFrames and world-frame arrays from the smoothed states; std_calib (N, n_angles) rad."""
     e = timeline.grid_event
     x, std = xs[e], np.sqrt(np.einsum("nii->ni", Ps[e]))
-    q = np.full((len(e), 4), np.nan)
-    q_std = np.full((len(e), 4), np.nan)
+    q, q_std, q_filter, q_calib = (np.full((len(e), 4), np.nan) for _ in range(4))
     q[:, : layout.n_angles] = x[:, layout.angles]
-    q_std[:, : layout.n_angles] = std[:, layout.angles]
+    q_filter[:, : layout.n_angles] = std[:, layout.angles]
+    q_calib[:, : layout.n_angles] = std_calib
+    q_std[:, : layout.n_angles] = np.hypot(std[:, layout.angles], std_calib)
     A = A_nom[e] + (x[:, layout.offset] if layout.pivot else 0.0)
     M, K = rig_points(A, np.nan_to_num(q), rig.main_cable_m, rig.link_cable_m if has_payload else None)
     angles = pd.DataFrame(np.column_stack([timeline.grid_t, np.degrees(q), np.degrees(q_std)]),
-                          columns=COLUMNS[:-1])
+                          columns=CONTRACT_COLUMNS[:-1])
     angles["status"] = np.where(_measured_frames(timeline, run), "measured", "bridged")
+    angles[FILTER_STD_COLUMNS] = np.degrees(q_filter)
+    angles[CALIB_STD_COLUMNS] = np.degrees(q_calib)
     aligned = angles.copy()
     roll_pitch = np.degrees(pose(timeline.grid_t)[:, :2]) if pose else np.zeros((len(e), 2))
     aligned["roll_deg"], aligned["pitch_deg"] = roll_pitch[:, 0], roll_pitch[:, 1]

@@ -2,16 +2,24 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pandas as pd
 import pytest
 
 from pipeline.platform_log import read_platform_log
 from pipeline.reconstruct import COLUMNS, reconstruct
+from pipeline.reconstruct_std import parameter_cov
 from reconstruct_fixtures import (FRONT, HOOK_REST, LEVEL, OBLIQUE, SIDE, SynthConfig, angle_errors, look_at_camera, make_session,
                                   platform_log_frame, suspension_truth, synth_tracks)
 
 STD_COLS = [c for c in COLUMNS if c.endswith("_std_deg")]
+
+
+def reconstruct_exact(*args, **kwargs):
+    """reconstruct with the fixtures' exact calibrations: their uncertainty is zero, so no calibration std."""
+    return reconstruct(*args, calibration_std=False, **kwargs)
 
 
 def two_cameras():
@@ -37,7 +45,7 @@ def two_camera_run(tmp_path_factory):
     cals = two_cameras()
     cfg = SynthConfig(duration_s=15.0, sigma_px=0.3, cam_offsets_s={"cam1": 0.013})
     tracks, truth, n_out = synth_tracks(session, cals, cfg)
-    return reconstruct(session, tracks, cals), truth, n_out, tracks
+    return reconstruct_exact(session, tracks, cals), truth, n_out, tracks
 
 
 def test_two_cameras_accuracy_and_contract_columns(two_camera_run):
@@ -68,7 +76,7 @@ def test_one_grey_camera(tmp_path):
     session = make_session(tmp_path / "s", cameras=("cam0",))
     cals = {"cam0": look_at_camera("cam0", OBLIQUE)}
     tracks, truth, _ = synth_tracks(session, cals, SynthConfig(duration_s=15.0, sigma_px=0.3, seed=3))
-    rec = reconstruct(session, tracks, cals)
+    rec = reconstruct_exact(session, tracks, cals)
     rmse = check_honest(rec, truth)
     assert np.all(rmse <= 0.3), rmse
 
@@ -79,7 +87,7 @@ def test_single_camera_nearly_level_degrades_gracefully(tmp_path):
     cals = {"cam0": look_at_camera("cam0", LEVEL, target=HOOK_REST)}
     tracks, truth, _ = synth_tracks(session, cals, SynthConfig(duration_s=12.0, sigma_px=0.3, outlier_rate=0.0,
                                                                seed=19))
-    rec = reconstruct(session, tracks, cals)
+    rec = reconstruct_exact(session, tracks, cals)
     err = angle_errors(rec.angles, truth)[:, :2]
     std = rec.angles[["theta1_std_deg", "psi1_std_deg"]].to_numpy()[: len(err)]
     rmse, std_rms = np.sqrt(np.mean(err**2, axis=0)), np.sqrt(np.mean(std**2, axis=0))
@@ -96,7 +104,7 @@ def test_gap_is_bridged_with_growing_std(tmp_path):
     cals = two_cameras()
     cfg = SynthConfig(duration_s=10.0, gap_s=(4.0, 4.6), outlier_rate=0.0, drop_rate=0.0, seed=5)
     tracks, truth, _ = synth_tracks(session, cals, cfg)
-    rec = reconstruct(session, tracks, cals)
+    rec = reconstruct_exact(session, tracks, cals)
     t = rec.angles["t_s"].to_numpy()
     in_gap = (t > 4.0 + 1e-9) & (t < 4.6 - 1e-9)
     assert (rec.angles.loc[in_gap, "status"] == "bridged").all()
@@ -113,7 +121,7 @@ def test_single_pendulum_has_nan_payload_angles(tmp_path):
     session = make_session(tmp_path / "s", double=False)
     cals = two_cameras()
     tracks, truth, _ = synth_tracks(session, cals, SynthConfig(duration_s=8.0, seed=7))
-    rec = reconstruct(session, tracks, cals)
+    rec = reconstruct_exact(session, tracks, cals)
     assert list(rec.angles.columns) == COLUMNS
     for c in ("theta2_deg", "psi2_deg", "theta2_std_deg", "psi2_std_deg"):
         assert rec.angles[c].isna().all()
@@ -131,14 +139,14 @@ def test_moving_platform_from_log_and_alignment(tmp_path):
     tracks, truth, _ = synth_tracks(session, cals, cfg)
     platform_log_frame(10.0, offset).to_csv(tmp_path / "platform.csv", index=False)
     plog = read_platform_log(tmp_path / "platform.csv")
-    rec = reconstruct(session, tracks, cals, plog, {"offset_s": offset, "drift_ppm": 0.0, "method": "manual"})
+    rec = reconstruct_exact(session, tracks, cals, plog, {"offset_s": offset, "drift_ppm": 0.0, "method": "manual"})
     rmse = check_honest(rec, truth)
     assert np.all(rmse <= 0.1), rmse
     np.testing.assert_allclose(rec.A, suspension_truth(rec.t_s, cfg), atol=1e-6)
     roll_true = 9.0 * np.sin(2 * np.pi * (rec.t_s + offset) / 14.8)
     np.testing.assert_allclose(rec.aligned["roll_deg"], roll_true, atol=1e-3)
     # without the log, A would be taken as fixed: the same tracks then give much worse angles
-    bad = reconstruct(session, tracks, cals, plog, {"offset_s": None, "drift_ppm": None, "method": "none"})
+    bad = reconstruct_exact(session, tracks, cals, plog, {"offset_s": None, "drift_ppm": None, "method": "none"})
     assert np.sqrt(np.mean(angle_errors(bad.angles, truth)[:, 0] ** 2)) > 5 * rmse[0]
 
 
@@ -147,7 +155,7 @@ def test_pivot_marker_tracks_a_moving_suspension_point(tmp_path):
     cals = two_cameras()
     cfg = SynthConfig(duration_s=10.0, platform_offset_s=1.0, seed=13)
     tracks, truth, _ = synth_tracks(session, cals, cfg)
-    rec = reconstruct(session, tracks, cals)  # no log: dA is in the state
+    rec = reconstruct_exact(session, tracks, cals)  # no log: dA is in the state
     assert rec.layout.pivot
     settled = rec.t_s > 1.0  # the filter starts with A unknown to +-0.3 m
     dA = rec.A - suspension_truth(rec.t_s, cfg)
@@ -162,6 +170,36 @@ def test_rejected_rows_and_unknown_cameras_are_ignored(tmp_path):
     tracks, truth, _ = synth_tracks(session, cals, SynthConfig(duration_s=5.0, outlier_rate=0.0, seed=17))
     junk = tracks.sample(frac=0.2, random_state=0).assign(u_px=5.0, v_px=5.0, status="rejected")
     other = tracks.head(50).assign(camera="cam9", u_px=1.0)
-    rec = reconstruct(session, pd.concat([tracks, junk, other], ignore_index=True), cals)
+    rec = reconstruct_exact(session, pd.concat([tracks, junk, other], ignore_index=True), cals)
     assert rec.info["n_gated"] <= 3
     assert np.all(np.sqrt(np.mean(angle_errors(rec.angles, truth)[:, :2] ** 2, axis=0)) <= 0.1)
+
+
+def test_calibration_std_covers_calibration_errors(tmp_path):
+    """Calibrations drawn from their stated (default) covariance: the angle offsets they cause match std_calib.
+
+    One camera: two cameras whose calibrations disagree by more than the pixel noise gate each
+    other's markers (docs/reconstruction.md, limits)."""
+    session = make_session(tmp_path / "s", cameras=("cam0",))
+    cals = {"cam0": look_at_camera("cam0", OBLIQUE)}
+    tracks, truth, _ = synth_tracks(session, cals, SynthConfig(duration_s=4.0, sigma_px=0.05, outlier_rate=0.0,
+                                                               drop_rate=0.0, seed=23))
+    rng = np.random.default_rng(4)
+    offsets, std_calib = [], []
+    for _ in range(6):
+        drawn = {}
+        for name, cal in cals.items():
+            d = rng.multivariate_normal(np.zeros(15), parameter_cov(cal, None))
+            K = cal.K.copy()
+            K[[0, 1, 0, 1], [0, 1, 2, 2]] += d[6:10]
+            drawn[name] = dataclasses.replace(cal, rvec=cal.rvec + d[:3], tvec=cal.tvec + d[3:6], K=K,
+                                              dist=cal.dist + d[[10, 11, 12, 13, 14]])
+        rec = reconstruct(session, tracks, drawn)
+        offsets.append(np.mean(angle_errors(rec.angles, truth), axis=0))
+        std_calib.append(rec.angles[[c for c in COLUMNS if c.endswith("_std_calib_deg")]].median().to_numpy())
+    total = rec.angles[STD_COLS].to_numpy()
+    filt = rec.angles[[c for c in COLUMNS if c.endswith("_std_filter_deg")]].to_numpy()
+    np.testing.assert_allclose(total**2, filt**2 + rec.angles[[c for c in COLUMNS if c.endswith("_std_calib_deg")]]
+                               .to_numpy() ** 2, rtol=1e-9)
+    ratio = np.sqrt(np.mean(np.square(std_calib), axis=0) / np.mean(np.square(offsets), axis=0))
+    assert np.all((ratio > 0.4) & (ratio < 2.5)), ratio  # 6 draws x 4 angles: a loose band

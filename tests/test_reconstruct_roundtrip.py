@@ -84,12 +84,12 @@ def _check(session, rec, max_rmse):
 
 def test_two_colour_cameras_round_trip(colour):
     session, tracks, cals = colour
-    _check(session, reconstruct(session, tracks, cals), 0.1)
+    _check(session, reconstruct(session, tracks, cals, calibration_std=False), 0.1)  # exact calibrations
 
 
 def test_one_grey_camera_round_trip(grey):
     session, tracks, cals = grey
-    _check(session, reconstruct(session, tracks, cals), 0.3)
+    _check(session, reconstruct(session, tracks, cals, calibration_std=False), 0.3)  # exact calibrations
 
 
 @pytest.mark.xfail(strict=True, reason="calibrate_camera's world extrinsics are off by pixels (see the report)")

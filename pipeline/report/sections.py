@@ -25,6 +25,8 @@ def fmt(x, digits: int = 3) -> str:
         return "–"
     if isinstance(x, bool) or not isinstance(x, numbers.Real):
         return html.escape(str(x))
+    if isinstance(x, numbers.Integral) or (float(x).is_integer() and abs(x) < 1e6):
+        return f"{int(x)}"  # counts (frames, detections) in full, never as 1e+03
     return f"{x:.{digits}g}"
 
 

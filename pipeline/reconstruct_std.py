@@ -1,0 +1,126 @@
+"""The calibration's share of the angles' std: systematic pixel errors propagated per frame.
+
+The filter's std covers the tracker's white pixel noise only. A calibration error shifts
+all of a camera's pixels the same way in every frame, which no filtering averages away.
+Per grid frame, with H (m, a) = dz/dq the pixels' sensitivity to the a angles (all cameras,
+hook and payload) and W = R^-1 the filter's pixel weights, the least-squares gain
+G = (H' W H + L)^-1 H' W (a, m) maps a systematic pixel shift dz to an angle error dq = G dz,
+so Cov_calib(q) = sum over cameras c of G_c C_c G_c', where C_c = J_c Sigma_c J_c' is the
+pixel covariance of camera c's markers from its calibration parameters' covariance Sigma_c
+(J_c (m_c, 15) from cv2.projectPoints: rvec, tvec, fx fy, cx cy, k1 k2 p1 p2 k3).
+
+Sigma_c: the intrinsics' std from the calibration's quality report (``extra["quality"]["std"]``,
+defaults 0.1 % focal, 0.5 px centre, distortion 0); the pose from the world-board image
+when the session describes it: solvePnP's covariance sigma_b^2 (J_b' J_b)^-1 of the board's
+corner pixels (sigma_b from the report's extrinsics RMS, at least BOARD_SIGMA_FLOOR_PX),
+and the pose's correlation with the intrinsics (the pose absorbs an intrinsics error so that
+the board stays reprojected, which pins the pixels near it). Without a board: 0.1 deg and
+5 mm per axis on rvec and tvec, independent.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import cv2
+import numpy as np
+
+from calibration.boards import world_board_points
+from calibration.io import CameraCalibration
+from pipeline.session import Session
+from pipeline.ukf_model import MarkerProjector, sphere_image_centre
+
+log = logging.getLogger(__name__)
+
+INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")  # jacobian columns 6..14
+DEFAULT_FOCAL_REL, DEFAULT_CENTRE_PX = 1e-3, 0.5  # intrinsics std when the report has none
+DEFAULT_POSE_STD = (np.radians(0.1), 0.005)  # rad per rvec axis, m per tvec axis, without a board
+BOARD_SIGMA_FLOOR_PX = 0.05  # corner noise per coordinate assumed at least this (px)
+ANGLE_PRIOR_RAD = 0.5  # weak prior in the gain: an unobservable angle gets a large, finite std
+FD_STEP_RAD = 1e-6
+
+
+def _projection_jacobian(cal: CameraCalibration, points_W: np.ndarray) -> np.ndarray:
+    """World points (N, 3) -> d pixels / d calibration parameters (2N, 15)."""
+    _, J = cv2.projectPoints(points_W.reshape(-1, 1, 3), np.asarray(cal.rvec, float), np.asarray(cal.tvec, float),
+                             np.asarray(cal.K, float), np.asarray(cal.dist, float))
+    return J
+
+
+def _intrinsics_cov(cal: CameraCalibration) -> np.ndarray:
+    """Diagonal covariance (9, 9) of fx fy cx cy k1 k2 p1 p2 k3 from the quality report, else defaults."""
+    std = (cal.extra.get("quality") or {}).get("std") or {}
+    f = np.asarray(cal.K, float)[[0, 1], [0, 1]]
+    default = [DEFAULT_FOCAL_REL * f[0], DEFAULT_FOCAL_REL * f[1], DEFAULT_CENTRE_PX, DEFAULT_CENTRE_PX, 0, 0, 0, 0, 0]
+    s = [float(std[k]) if std.get(k) is not None and np.isfinite(std[k]) else d
+         for k, d in zip(INTRINSIC_NAMES, default)]
+    return np.diag(np.square(s))
+
+
+def parameter_cov(cal: CameraCalibration, board_W: np.ndarray | None) -> np.ndarray:
+    """Covariance (15, 15) of (rvec, tvec, fx, fy, cx, cy, k1, k2, p1, p2, k3).
+
+    board_W (B, 3): world corners of the board image that fixed the pose, or None.
+    With a board: d pose = -M (J_bk d k + e), M = (J_bp' J_bp)^-1 J_bp', e ~ N(0, sigma_b^2 I).
+    """
+    Sk = _intrinsics_cov(cal)
+    if board_W is None:
+        return np.diag(np.r_[np.full(3, DEFAULT_POSE_STD[0] ** 2), np.full(3, DEFAULT_POSE_STD[1] ** 2), np.diag(Sk)])
+    J = _projection_jacobian(cal, board_W)
+    Jp, Jk = J[:, :6], J[:, 6:15]
+    info_inv = np.linalg.inv(Jp.T @ Jp)
+    M = info_inv @ Jp.T  # (6, 2B)
+    rms = (cal.extra.get("quality") or {}).get("extrinsics_rms_px")
+    dof = max(J.shape[0] - 6, 1)
+    sigma_b = max(float(rms) * np.sqrt(J.shape[0] / 2 / dof) if rms is not None else 0.0, BOARD_SIGMA_FLOOR_PX)
+    T = -M @ Jk  # d pose / d k through the board fit (6, 9)
+    S = np.zeros((15, 15))
+    S[:6, :6] = T @ Sk @ T.T + sigma_b**2 * info_inv
+    S[:6, 6:] = T @ Sk
+    S[6:, :6] = S[:6, 6:].T
+    S[6:, 6:] = Sk
+    return S
+
+
+def board_corners(session: Session, camera: str) -> np.ndarray | None:
+    """World corners (B, 3) of the camera's world-board image when session.toml describes it, else None."""
+    cam = next((c for c in session.cameras if c.name == camera), None)
+    if cam is None or cam.calibration is not None or cam.extrinsics_image is None or cam.board_origin_m is None:
+        return None
+    return world_board_points(session.board, cam.board_origin_m, cam.board_x_axis, cam.board_y_axis)
+
+
+def calibration_std(h: MarkerProjector, x: np.ndarray, A: np.ndarray, cam_roles: list[np.ndarray],
+                    sigma_px: np.ndarray, param_covs: list[np.ndarray]) -> np.ndarray:
+    """Per-frame std (N, a) rad of the angles from the cameras' calibration errors.
+
+    x (N, n) smoothed states, A (N, 3) nominal suspension points; cam_roles[c] (k_c,) the
+    roles camera c measures; sigma_px (n_cam,) the filter's pixel noise; param_covs[c] (15, 15).
+    """
+    lay = h.layout
+    N, a = len(x), lay.n_angles
+    # sigma-point-style batch: the state and a perturbation of each angle, per frame: (N, 1 + a, n)
+    X = np.repeat(x[:, None, :], 1 + a, axis=1)
+    X[:, 1:, lay.angles] += FD_STEP_RAD * np.eye(a)
+    A_rep = np.repeat(A, 1 + a, axis=0)
+    info = np.tile(np.eye(a) / ANGLE_PRIOR_RAD**2, (N, 1, 1))  # H' W H + L, (N, a, a)
+    parts = []
+    for c, roles in enumerate(cam_roles):
+        if len(roles) == 0:
+            continue
+        Z = h(X.reshape(-1, lay.n), A_rep, c, roles).reshape(N, 1 + a, -1)
+        H = np.swapaxes(Z[:, 1:] - Z[:, :1], 1, 2) / FD_STEP_RAD  # (N, m_c, a)
+        info += np.einsum("nma,nmb->nab", H, H) / sigma_px[c] ** 2
+        R, t = h.poses[c]
+        P = h.points(x, A)[:, roles, :].reshape(-1, 3)
+        if h.sphere_correction:
+            P = sphere_image_centre(R, t, P, np.tile(h.radii[roles], N))
+        Jc = _projection_jacobian(h.cals[c], P).reshape(N, 2 * len(roles), 15)
+        C = np.einsum("nmp,pq,nlq->nml", Jc, param_covs[c], Jc)  # pixel covariance (N, m_c, m_c)
+        parts.append((H / sigma_px[c] ** 2, C))
+    info_inv = np.linalg.inv(info)
+    cov = np.zeros((N, a, a))
+    for HW, C in parts:
+        G = np.einsum("nab,nmb->nam", info_inv, HW)  # gain of this camera's pixels (N, a, m_c)
+        cov += np.einsum("nam,nml,nbl->nab", G, C, G)
+    return np.sqrt(np.einsum("naa->na", cov))
