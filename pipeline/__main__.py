@@ -17,7 +17,7 @@ from pipeline.errors import InputError
 
 log = logging.getLogger("pipeline")
 
-STAGE_COMMANDS = {"calibrate": "calibrate", "track": "track", "align": "align", "reconstruct": "reconstruct",
+STAGE_COMMANDS = {"calibrate": "calibrate", "track": "track", "refine": "refine", "align": "align", "reconstruct": "reconstruct",
                   "fit": "fit", "error-budget": "error_budget", "recording": "recording"}
 
 

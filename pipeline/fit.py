@@ -4,9 +4,10 @@ The model (pipeline.model.simulate) is driven by the aligned platform motion; th
 parameters chosen in [fit] free (fit_params.py) are estimated by bounded robust least
 squares (scipy trf, soft_l1, as aniposelib does; x_scale from typical parameter sizes) on the residuals
 weighted by 1 / std of each sample. The Jacobian is forward differences whose perturbed
-simulations run on two threads (the numba kernel releases the GIL). Parameter std from
-(J^T J)^-1 times the residual variance, J being the robust-loss-scaled Jacobian at the
-solution. See docs/fit.md.
+simulations run on two threads (the numba kernel releases the GIL). Parameter std from a
+Newey-West covariance of the robust-scaled residuals (they are coloured when model or
+reconstruction error dominates). The platform log is denoised first (fit_motion.py).
+See docs/fit.md.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from scipy.optimize import least_squares
 
 from pipeline.errors import DataError, StageError
 from pipeline.fit_params import Parameter, apply_values, free_parameters, parameter_table
-from pipeline.fit_residuals import angle_metrics, swing_metrics, whiteness
+from pipeline.fit_residuals import angle_metrics, coloured_covariance, swing_metrics, whiteness
 from pipeline.fit_motion import excitation_motion
 from pipeline.model import params_from_session, simulate, sinusoidal_motion, still_motion
 from pipeline.platform_log import PlatformLog, check_coverage
@@ -142,14 +143,14 @@ def fit_session(session, aligned: pd.DataFrame, platform_log: PlatformLog | None
         raise StageError(f"{session.toml_path}: key 'fit.free': no free parameter left to fit")
     with ThreadPoolExecutor(N_THREADS) as pool:
         problem, res, counts = _solve(_Problem(params, table, motion, data, clock, pool))
-    std, corr = _uncertainty(res)
+    std, corr, std_summary = _uncertainty(problem, res)
     fitted = [replace(p, value=float(v)) for p, v in zip(problem.free, res.x)]
     table = [next((f for f in fitted if f.name == p.name), p) for p in table]
     sim = problem.simulate(res.x)
     info = {"cost": float(res.cost), **{k: int(v) for k, v in counts.items()}, "status": int(res.status),
             "message": str(res.message), "loss": "soft_l1", "f_scale": F_SCALE, "n_samples": int(problem.mask.sum()),
             "window_s": [float(data.t[0]), float(data.t[-1])], "excitation": source,
-            "excitation_smoothing": smoothing,
+            "excitation_smoothing": smoothing, "std_method": "newey-west", "std_detail": std_summary,
             "alignment_offset_s": None if clock is None else clock[0],
             "wall_s": time.perf_counter() - started}
     log.info("fit: %d free parameters, cost %.4g, %d simulations, %.2f s", len(fitted), res.cost,
@@ -233,15 +234,21 @@ def _initial_state(data: _Data) -> tuple[np.ndarray, np.ndarray]:
     return q0, qd0
 
 
-def _uncertainty(res) -> tuple[np.ndarray, np.ndarray]:
-    """Std (n,) and correlation (n, n) of the free parameters from the robust-scaled Jacobian."""
-    J = res.jac
-    dof = max(J.shape[0] - J.shape[1], 1)
-    cov = np.linalg.pinv(J.T @ J) * (2.0 * res.cost / dof)
+def _uncertainty(problem: _Problem, res) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Std (n,), correlation (n, n) and a summary of the free parameters' uncertainty.
+
+    The covariance allows for coloured residuals (fit_residuals.coloured_covariance):
+    the robust-scaled Jacobian and residuals (soft_l1: r sqrt(rho')) at the solution.
+    """
+    z = (res.fun / F_SCALE) ** 2
+    fun = res.fun * (1.0 + z) ** -0.25
+    series = np.nonzero(problem.mask)[1]  # the angle of each residual row (rows in time order)
+    cov, summary = coloured_covariance(res.jac, fun, series, res.jac.shape[0] - res.jac.shape[1])
     std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(std, std)
-    return std, np.nan_to_num(corr)
+    summary["bandwidth_samples"] = {ANGLES[k]: v for k, v in summary["bandwidth_samples"].items()}
+    return std, np.nan_to_num(corr), summary
 
 
 def _result(table, std, corr, data: _Data, sim: np.ndarray, info: dict) -> FitResult:

@@ -13,6 +13,7 @@ import numpy as np
 from pipeline.model.metrics import settling_time_s, swing_reduction_percent
 
 BAND_Z_99 = 2.576
+BANDWIDTH_FACTOR = 4  # Newey-West bandwidth / first lag of insignificant residual autocorrelation
 
 
 def angle_metrics(y: np.ndarray, y_hat: np.ndarray) -> dict:
@@ -43,3 +44,54 @@ def swing_metrics(t: np.ndarray, measured: np.ndarray, simulated: np.ndarray) ->
         out[f"swing_reduction_percent_{label}"] = swing_reduction_percent(t, angle)
         out[f"settling_time_s_{label}"] = settling_time_s(t, angle)
     return out
+
+
+def coloured_covariance(jac: np.ndarray, fun: np.ndarray, series: np.ndarray, dof: int) -> tuple[np.ndarray, dict]:
+    """Parameter covariance (p, p) that allows for coloured residuals (Newey-West, Bartlett kernel).
+
+    jac (M, p) and fun (M,) are the robust-scaled Jacobian and residuals at the solution,
+    rows in time order; series (M,) tells which angle each row belongs to. The plain
+    (J^T J)^-1 s^2 assumes independent residuals; when model or reconstruction error
+    dominates they are strongly autocorrelated (the effective number of independent
+    samples is far below M) and that std is several times too small. Here the score
+    covariance sums the lagged cross-products of each angle's scores J_i r_i up to its
+    bandwidth: BANDWIDTH_FACTOR times the lag at which that angle's residual autocorrelation first falls
+    inside the white-noise 99 % band, at most a fifth of its samples. Returns the
+    covariance (never below the plain one, element-wise on the diagonal) and a summary:
+    bandwidth (samples) per series and the std ratio to the plain estimate per parameter.
+    """
+    bread = np.linalg.pinv(jac.T @ jac)
+    plain = bread * (float(fun @ fun) / max(dof, 1))
+    scores = jac * fun[:, None]
+    meat = np.zeros_like(bread)
+    bandwidths = {}
+    for label in np.unique(series):
+        rows = series == label
+        g, r = scores[rows], fun[rows]
+        lag = _bandwidth(r)
+        bandwidths[int(label)] = lag
+        meat += g.T @ g
+        for k in range(1, lag + 1):
+            cross = g[k:].T @ g[:-k]
+            meat += (1.0 - k / (lag + 1.0)) * (cross + cross.T)
+    m = jac.shape[0]
+    cov = bread @ meat @ bread * (m / max(dof, 1))
+    diag = np.maximum(np.diag(cov), np.diag(plain))
+    scale = np.sqrt(diag / np.maximum(np.diag(cov), 1e-300))
+    cov = cov * np.outer(scale, scale)
+    ratio = np.sqrt(diag / np.maximum(np.diag(plain), 1e-300))
+    return cov, {"bandwidth_samples": bandwidths, "std_ratio_to_white": ratio.tolist()}
+
+
+def _bandwidth(r: np.ndarray) -> int:
+    """BANDWIDTH_FACTOR times the first lag where the autocorrelation of r (n,) is inside the 99 % white band, <= n / 5."""
+    r = r - r.mean()
+    n, denom = r.size, float(r @ r)
+    cap = max(n // 5, 0)
+    if denom == 0.0 or cap == 0:
+        return 0
+    band = BAND_Z_99 / np.sqrt(n)
+    for k in range(1, cap + 1):
+        if float(r[:-k] @ r[k:]) / denom <= band:
+            return min(BANDWIDTH_FACTOR * (k - 1), cap)
+    return cap

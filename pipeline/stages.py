@@ -11,6 +11,8 @@ and the next run resumes at the first stage whose manifest does not match.
 
 from __future__ import annotations
 
+import ast
+import functools
 import hashlib
 import json
 import logging
@@ -30,6 +32,7 @@ from pipeline.session import Session
 log = logging.getLogger(__name__)
 
 _ROOT = Path(__file__).resolve().parents[1]
+_PACKAGES = ("pipeline", "calibration")  # whose source is part of a stage's code version
 _BIG_FILE = 4 * 1024 * 1024  # files larger than this are fingerprinted by size and mtime
 
 
@@ -42,12 +45,18 @@ class Context:
     _cache: dict = field(default_factory=dict)
 
     def calibrations(self) -> dict[str, CameraCalibration]:
-        if "calibrations" not in self._cache:
-            cals = {}
-            for cam in self.session.cameras:
-                cals[cam.name] = load_calibration(self.out / "calibration" / f"{cam.name}.json")
-            self._cache["calibrations"] = cals
-        return self._cache["calibrations"]
+        """The calibrations the angles are computed with: the refine stage's (every stage after it)."""
+        return self._load_calibrations("refined_calibrations", "calibration/refined")
+
+    def board_calibrations(self) -> dict[str, CameraCalibration]:
+        """The calibrate stage's board calibrations (what track and refine read)."""
+        return self._load_calibrations("board_calibrations", "calibration")
+
+    def _load_calibrations(self, key: str, folder: str) -> dict[str, CameraCalibration]:
+        if key not in self._cache:
+            self._cache[key] = {cam.name: load_calibration(self.out / folder / f"{cam.name}.json")
+                                for cam in self.session.cameras}
+        return self._cache[key]
 
     def csv(self, name: str) -> pd.DataFrame:
         path = self.out / name
@@ -78,7 +87,7 @@ class Stage:
     input_files: Callable[[Session], list[Path]]  # session inputs (frames, logs, images)
     upstream: tuple[str, ...]  # stages whose outputs it reads
     config_tables: tuple[str, ...]  # session.toml tables it depends on
-    modules: tuple[str, ...]  # source folders/files whose code it runs, relative to the repo
+    modules: tuple[str, ...]  # the modules it runs; everything they import from this project is hashed too
     essential: bool = True  # a failing non-essential stage is reported and the run goes on
 
 
@@ -97,8 +106,17 @@ def _run_calibrate(ctx: Context) -> None:
 def _run_track(ctx: Context) -> None:
     from pipeline.track import track_session
 
-    tracks = track_session(ctx.session, ctx.calibrations())
+    tracks = track_session(ctx.session, ctx.board_calibrations())
     write_csv_atomic(ctx.out / "tracks.csv", tracks)
+
+
+def _run_refine(ctx: Context) -> None:
+    from calibration.io import save_calibration
+    from calibration.refine import refine_extrinsics
+
+    result = refine_extrinsics(ctx.session, ctx.csv("tracks.csv"), ctx.board_calibrations(), ctx.platform_log())
+    for name, cal in result.calibrations.items():
+        save_calibration(cal, ctx.out / "calibration" / "refined" / f"{name}.json")
 
 
 def _run_align(ctx: Context) -> None:
@@ -167,33 +185,29 @@ def _none(s: Session) -> list[Path]:
     return []
 
 
-_MODEL = ("pipeline/model", "pipeline/session.py")
-_VISION = ("pipeline/frames.py", "pipeline/track.py", "calibration")
-_RECONSTRUCT = ("pipeline/reconstruct.py", "pipeline/reconstruct_inputs.py", "pipeline/ukf_model.py",
-                "pipeline/ukf_filter.py")
-
 STAGES: tuple[Stage, ...] = (
     Stage("calibrate", _run_calibrate, lambda s: [f"calibration/{c.name}.json" for c in s.cameras],
-          _calibration_files, (), ("camera", "calibration"), ("calibration", "pipeline/session.py")),
+          _calibration_files, (), ("camera", "calibration"), ("calibration",)),
     Stage("track", _run_track, lambda s: ["tracks.csv"], _frame_files, ("calibrate",),
-          ("session", "rig", "camera", "marker"), _VISION + ("pipeline/session.py", "pipeline/model/geometry.py")),
-    Stage("align", _run_align, lambda s: ["alignment.json"], _log_files, ("calibrate", "track"),
-          ("rig", "marker", "platform", "alignment"), ("pipeline/align.py", "pipeline/platform_log.py") + _MODEL),
+          ("session", "rig", "camera", "marker"), ("pipeline.track",)),
+    Stage("refine", _run_refine, lambda s: [f"calibration/refined/{c.name}.json" for c in s.cameras], _log_files,
+          ("calibrate", "track"), ("session", "rig", "camera", "marker", "platform", "calibration"),
+          ("calibration.refine",)),
+    Stage("align", _run_align, lambda s: ["alignment.json"], _log_files, ("refine", "track"),
+          ("rig", "marker", "platform", "alignment"), ("pipeline.align",)),
     Stage("reconstruct", _run_reconstruct, lambda s: ["angles.csv", "aligned.csv"], _log_files,
-          ("calibrate", "track", "align"), ("session", "rig", "marker", "platform"),
-          _RECONSTRUCT + ("pipeline/platform_log.py", "calibration/io.py") + _MODEL),
+          ("refine", "track", "align"), ("session", "rig", "marker", "platform"), ("pipeline.reconstruct",)),
     Stage("fit", _run_fit, lambda s: ["fit.json", "simulation.csv"], _log_files, ("reconstruct", "align"),
-          ("rig", "antiswing", "simulation", "fit", "platform"), ("pipeline/fit.py",) + _MODEL),
+          ("rig", "antiswing", "simulation", "fit", "platform"), ("pipeline.fit",)),
     Stage("error_budget", _run_error_budget, lambda s: ["error_budget.json"], _frame_files,
-          ("calibrate", "track", "reconstruct", "fit"), ("session", "rig", "camera", "marker"),
-          ("pipeline/error_budget.py", "pipeline/synth") + _RECONSTRUCT + _VISION + _MODEL,
-          essential=False),
+          ("refine", "track", "reconstruct", "fit"), ("session", "rig", "camera", "marker"),
+          ("pipeline.error_budget",), essential=False),
     Stage("recording", _run_recording, lambda s: ["recording.rrd"], _frame_files,
-          ("calibrate", "track", "reconstruct", "fit", "align"), ("session", "rig", "camera", "marker"),
-          ("pipeline/rerun_log.py", "pipeline/frames.py") + _MODEL, essential=False),
+          ("refine", "track", "reconstruct", "fit", "align"), ("session", "rig", "camera", "marker"),
+          ("pipeline.rerun_log",), essential=False),
     Stage("report", _run_report, lambda s: ["report.html"], _none,
-          ("calibrate", "track", "align", "reconstruct", "fit", "error_budget"), ("session", "rig"),
-          ("pipeline/report",)),
+          ("refine", "track", "align", "reconstruct", "fit", "error_budget"), ("session", "rig"),
+          ("pipeline.report",)),
 )
 STAGE_NAMES = tuple(s.name for s in STAGES)
 
@@ -216,14 +230,49 @@ def _fingerprint(path: Path, h) -> None:
         h.update(path.read_bytes())
 
 
+def _module_file(name: str) -> Path | None:
+    """The source file of a project module or package (None for third-party ones)."""
+    base = _ROOT.joinpath(*name.split("."))
+    for candidate in (base / "__init__.py", base.with_suffix(".py")):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def _project_imports(path: Path) -> set[str]:
+    """Dotted names of the pipeline/calibration modules that ``path`` imports."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+            names.update(f"{node.module}.{a.name}" for a in node.names)
+    return {n for n in names if n.split(".")[0] in _PACKAGES}
+
+
+@functools.lru_cache(maxsize=None)
+def code_files(roots: tuple[str, ...]) -> tuple[Path, ...]:
+    """Every project source file the root modules import, directly or not (the code version)."""
+    seen: dict[str, Path] = {}
+    todo = list(roots)
+    while todo:
+        name = todo.pop()
+        path = _module_file(name)
+        if name in seen or path is None:
+            continue
+        seen[name] = path
+        if path.name == "__init__.py":  # a package's templates are code too
+            seen.update({f"{name}/{p.name}": p for p in path.parent.glob("*.html")})
+        todo += sorted(_project_imports(path))
+        todo += [name.rsplit(".", 1)[0]] if "." in name else []
+    return tuple(sorted(set(seen.values())))
+
+
 def _code_hash(modules: tuple[str, ...], h) -> None:
-    for rel in modules:
-        root = _ROOT / rel
-        files = sorted(root.rglob("*.py")) if root.is_dir() else [root]
-        for f in files:
-            if f.exists():
-                h.update(f.relative_to(_ROOT).as_posix().encode())
-                h.update(f.read_bytes())
+    for path in code_files(modules):
+        h.update(path.relative_to(_ROOT).as_posix().encode())
+        h.update(path.read_bytes())
 
 
 def stage_hash(stage: Stage, session: Session, out: Path) -> str:

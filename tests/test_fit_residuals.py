@@ -32,3 +32,25 @@ def test_swing_metrics_same_definition_for_both():
     assert out["swing_reduction_percent_measured"] == out["swing_reduction_percent_simulated"]
     assert out["swing_reduction_percent_measured"] > 95.0
     assert 0 < out["settling_time_s_measured"] < 60
+
+
+def test_coloured_covariance_widens_for_coloured_residuals():
+    """The mean of AR(1) noise (rho 0.9): its long-run std is sigma / (1 - rho) / sqrt(n),
+    about 4.4x the white-noise formula; the plain std claims the latter."""
+    from scipy.signal import lfilter
+
+    from pipeline.fit_residuals import coloured_covariance
+
+    rng = np.random.default_rng(2)
+    n, rho = 2000, 0.9
+    ratios, white = [], []
+    for _ in range(20):
+        e = lfilter([1.0], [1.0, -rho], rng.normal(size=n))
+        r = e - e.mean()
+        cov, info = coloured_covariance(np.ones((n, 1)), r, np.zeros(n, int), n - 1)
+        ratios.append(np.sqrt(cov[0, 0]) / (1.0 / (1.0 - rho) / np.sqrt(n)))
+        white.append(info["std_ratio_to_white"][0])
+    assert 0.6 < np.mean(ratios) < 1.2
+    assert np.mean(white) > 3.0
+    cov, info = coloured_covariance(np.ones((n, 1)), rng.normal(size=n), np.zeros(n, int), n - 1)
+    assert info["std_ratio_to_white"][0] == pytest.approx(1.0, abs=0.15)  # white: unchanged

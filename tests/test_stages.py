@@ -23,8 +23,8 @@ def _toy_graph(calls: list[str], fail_second: dict):
 
     return (
         stages.Stage("first", first, lambda s: ["a.txt"], lambda s: [s.platform.log], (), ("platform",),
-                     ("pipeline/stages.py",)),
-        stages.Stage("second", second, lambda s: ["b.txt"], lambda s: [], ("first",), ("fit",), ("pipeline/stages.py",)),
+                     ("pipeline.stages",)),
+        stages.Stage("second", second, lambda s: ["b.txt"], lambda s: [], ("first",), ("fit",), ("pipeline.stages",)),
     )
 
 
@@ -96,3 +96,12 @@ def test_atomic_write_leaves_no_temporary_and_readable_mode(tmp_path):
     assert target.read_text().strip().startswith("{") and '"x": null' in target.read_text()
     assert stat.S_IMODE(os.stat(target).st_mode) & 0o044, "group/other can read results"
     assert [p.name for p in target.parent.iterdir()] == ["a.json"]
+
+
+def test_code_version_follows_imports():
+    """A stage's code hash covers what its module imports, however deep (no hand-kept lists)."""
+    names = {p.relative_to(stages._ROOT).as_posix() for p in stages.code_files(("pipeline.fit",))}
+    assert {"pipeline/fit.py", "pipeline/fit_motion.py", "pipeline/model/integrator.py", "pipeline/session.py"} <= names
+    assert not any(n.startswith(("pipeline/track", "pipeline/synth")) for n in names)
+    report = {p.name for p in stages.code_files(("pipeline.report",))}
+    assert "template.html" in report
