@@ -36,10 +36,14 @@ log = logging.getLogger(__name__)
 MAX_FRAMES = 200  # frames (time instants) used; evenly spread over the record
 MIN_FRAMES = 20  # fewer usable frames: skipped
 MIN_HOOK_SPREAD_M = 0.03  # rms spread of the hook positions; below it the rig is one point, no geometry
-LOSS_SCALE_PX = 2.5  # soft_l1 scale: a mis-identified blob costs linearly beyond this
+LOSS_SCALE_PX = 2.5  # Cauchy scale: a mis-identified blob's pull fades beyond this
+OUTLIER_PX = 3 * LOSS_SCALE_PX  # the reported RMS leaves out marker errors beyond this (counted apart)
 BOARD_SIGMA_FLOOR_PX = 0.25  # corner noise assumed at least this (a PnP RMS understates it)
 DEFAULT_PRIOR = (0.2, 0.01)  # deg, m: pose prior when the pose did not come from a board image
+MIN_EFFECT_PX = 0.3  # a refinement moving no camera's image of the rig by more is within the tracker's
+#                     own sub-pixel biases (free_swing: 0.09 px on the payload): the board poses are kept
 MAX_CHANGE = (5.0, 0.3)  # deg, m: a larger change is not trusted; the board calibrations are kept
+MAX_EVALUATIONS = 100  # Gauss-Newton converges in ~10 from the ray-cast start; this bounds a bad case
 REST_TOLERANCE = (np.radians(0.05), 1e-3)  # rad, m: a platform log within this is a platform at rest
 
 
@@ -161,8 +165,11 @@ def _build_problem(session, tracks, calibrations, platform_log):
     if not (rows["role"] == 0).any():
         return None, "no usable hook measurement (status ok)"
     groups = _select_frames(rows, session.frame_interval_s, len(cameras))
-    if len(groups) < MIN_FRAMES:
-        return None, f"only {len(groups)} usable frames (at least {MIN_FRAMES} needed)"
+    n_frames = groups["group"].nunique()
+    if n_frames < MIN_FRAMES:
+        # one camera alone has no redundancy: each frame's angles absorb its hook and payload pixels
+        return None, (f"only {n_frames} frames with the hook seen by two or more cameras at once "
+                      f"(at least {MIN_FRAMES} needed)")
     prob = _assemble(session, rows, groups, cameras, calibrations)
     spread = _hook_spread(prob)
     if spread < MIN_HOOK_SPREAD_M:
@@ -180,7 +187,8 @@ def _select_frames(rows: pd.DataFrame, interval: float, n_cameras: int) -> pd.Da
     """Frames of the camera with most hook rows, each with every camera's nearest frame.
 
     Returns one row per (group, cam): group, cam, frame, dt (s, that frame's time minus the
-    group's). Groups seen by the most cameras are preferred; at most MAX_FRAMES, evenly spread.
+    group's). Only frames seen by two or more cameras; those seen by the most are preferred;
+    at most MAX_FRAMES, evenly spread.
     """
     hook = rows[rows["role"] == 0].drop_duplicates(["cam", "frame"])
     ref = int(hook["cam"].value_counts().idxmax())
@@ -202,8 +210,8 @@ def _select_frames(rows: pd.DataFrame, interval: float, n_cameras: int) -> pd.Da
                                    "frame": other["frame"].to_numpy()[j[near]], "dt": dt[near]}))
     links = pd.concat(parts, ignore_index=True)
     seen = links.groupby("ref_frame")["cam"].nunique()
-    best = seen[seen == seen.max()].index.to_numpy()
-    pool = best if len(best) >= MIN_FRAMES else seen.index.to_numpy()
+    best = seen[(seen == seen.max()) & (seen >= 2)].index.to_numpy()
+    pool = best if len(best) >= MIN_FRAMES else seen[seen >= 2].index.to_numpy()
     chosen = pool[np.unique(np.linspace(0, len(pool) - 1, min(MAX_FRAMES, len(pool))).round().astype(int))]
     links = links[links["ref_frame"].isin(chosen)].copy()
     links["group"] = np.searchsorted(chosen, links["ref_frame"].to_numpy())
@@ -309,11 +317,21 @@ def _reprojection(prob: _Problem, cals: list[CameraCalibration], q: np.ndarray) 
 
 
 def _residuals(x: np.ndarray, prob: _Problem) -> np.ndarray:
-    """All residuals in pixels of the median camera's noise: markers, then each camera's prior."""
+    """All residuals in pixels of the median camera's noise: markers (robust), then each camera's prior.
+
+    The robust loss is applied here, to each marker's 2-vector error e: scaled to length
+    sqrt(rho(|e|^2)) with Cauchy's rho(s) = f^2 log(1 + s / f^2), so that the priors stay
+    quadratic (least_squares' own loss would soften them too and let the gauge drift). Cauchy,
+    not soft_l1: a frame has only 2 redundant payload coordinates with two cameras, and
+    soft_l1's constant pull of an 11 px outlier spreads px-sized errors over its frame.
+    """
     deltas, q = _unpack(x, prob)
     cals = [_moved(c, d) for c, d in zip(prob.base, deltas)]
     ref = float(np.median(prob.sigma))
     marker = _reprojection(prob, cals, q) * (ref / prob.sigma[prob.obs_cam])[:, None]
+    sq = np.sum(marker**2, axis=1)
+    rho = LOSS_SCALE_PX**2 * np.log1p(sq / LOSS_SCALE_PX**2)
+    marker *= np.sqrt(rho / np.maximum(sq, 1e-300))[:, None]
     priors = [p.residuals(d, cal) * ref for p, d, cal in zip(prob.priors, deltas, cals)]
     return np.concatenate([marker.ravel(), *priors])
 
@@ -343,51 +361,63 @@ def _solve_angles(prob: _Problem) -> tuple[np.ndarray, np.ndarray]:
     S = _sparsity(prob).tocsc()[:, prob.n_pose:]
     fixed = np.zeros(prob.n_pose)
     sol = least_squares(lambda q: _residuals(np.concatenate([fixed, q]), prob), prob.q0.ravel(),
-                        jac_sparsity=S, loss="soft_l1", f_scale=LOSS_SCALE_PX, x_scale="jac", method="trf")
+                        jac_sparsity=S, x_scale="jac", method="trf", max_nfev=MAX_EVALUATIONS)
     q = sol.x.reshape(prob.q0.shape)
-    return _camera_rms(prob, prob.base, q), q
+    return _camera_rms(prob, prob.base, q)[0], q
 
 
 def _solve_all(prob: _Problem, q: np.ndarray) -> tuple[np.ndarray, float]:
     """Pose deltas and angles together; returns the parameters and the final cost."""
     x0 = np.concatenate([np.zeros(prob.n_pose), q.ravel()])
-    sol = least_squares(_residuals, x0, args=(prob,), jac_sparsity=_sparsity(prob), loss="soft_l1",
-                        f_scale=LOSS_SCALE_PX, x_scale="jac", method="trf")
+    sol = least_squares(_residuals, x0, args=(prob,), jac_sparsity=_sparsity(prob), x_scale="jac",
+                        method="trf", max_nfev=MAX_EVALUATIONS)
     log.info("refine: %d parameters, %d residuals, cost %.4g -> %.4g in %d evaluations (%s)", len(x0),
              len(sol.fun), 0.5 * np.sum(_residuals(x0, prob) ** 2), sol.cost, sol.nfev, sol.message)
     return sol.x, float(sol.cost)
 
 
-def _camera_rms(prob: _Problem, cals: list[CameraCalibration], q: np.ndarray) -> np.ndarray:
-    """(C,) RMS pixel error of each camera's marker observations (NaN for a camera without any)."""
+def _camera_rms(prob: _Problem, cals: list[CameraCalibration], q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(C,) RMS pixel error of each camera's marker observations within OUTLIER_PX (NaN for a camera
+    without any), and (C,) the number of observations beyond it (mis-identified blobs)."""
     sq = np.sum(_reprojection(prob, cals, q) ** 2, axis=1)
-    return np.array([np.sqrt(np.mean(sq[prob.obs_cam == c])) if np.any(prob.obs_cam == c) else np.nan
-                     for c in range(len(cals))])
+    inlier = sq <= OUTLIER_PX**2
+    rms = [np.sqrt(np.mean(sq[(prob.obs_cam == c) & inlier])) if np.any((prob.obs_cam == c) & inlier) else np.nan
+           for c in range(len(cals))]
+    return np.array(rms), np.array([np.sum((prob.obs_cam == c) & ~inlier) for c in range(len(cals))])
 
 
 def _result(prob: _Problem, calibrations, x: np.ndarray, before: np.ndarray, cost: float) -> RefinementResult:
     """Refined calibrations with their reports; a change beyond MAX_CHANGE keeps the board poses."""
     deltas, q = _unpack(x, prob)
     moved = [_moved(c, d) for c, d in zip(prob.base, deltas)]
-    after = _camera_rms(prob, moved, q)
+    after, outliers = _camera_rms(prob, moved, q)
     rot = np.degrees(np.linalg.norm(deltas[:, :3], axis=1))
     shift = np.array([np.linalg.norm(m.centre_W - b.centre_W) for m, b in zip(moved, prob.base)])
+    image = np.linalg.norm(_reprojection(prob, moved, q) - _reprojection(prob, prob.base, q), axis=1)
+    image = np.array([image[prob.obs_cam == c].max(initial=0.0) for c in range(len(moved))])
     status, reason = "ok", ""
     if np.any(rot > MAX_CHANGE[0]) or np.any(shift > MAX_CHANGE[1]):
         status, reason = "rejected", (f"pose change up to {rot.max():.2f} deg / {shift.max():.3f} m exceeds "
-                                      f"{MAX_CHANGE[0]} deg / {MAX_CHANGE[1]} m: the tracks or the rig keys are suspect")
-        log.warning("refine: %s; the board calibrations are used", reason)
+                                      f"{MAX_CHANGE[0]} deg / {MAX_CHANGE[1]} m: tracks or rig keys suspect")
+    elif np.all(image < MIN_EFFECT_PX):
+        status, reason = "skipped", (f"the board poses already agree with the rig: refining would move its "
+                                     f"image by at most {image.max():.2f} px (< {MIN_EFFECT_PX} px)")
+    if status != "ok":
+        log.warning("refine: %s: %s; the board calibrations are used", status, reason)
     common = {"status": status, "reason": reason, "frames_used": len(prob.q0), "cost": cost,
-              "loss": f"soft_l1, scale {LOSS_SCALE_PX} px"}
+              "loss": f"cauchy, scale {LOSS_SCALE_PX} px"}
     cals = {}
     for c, name in enumerate(prob.cameras):
-        report = {**common, "rotation_change_deg": float(rot[c]), "centre_change_m": float(shift[c]),
+        report = {**common, "applied": status == "ok", "rotation_change_deg": float(rot[c]),
+                  "centre_change_m": float(shift[c]), "image_change_px": float(image[c]),
                   "rms_before_px": _finite(before[c]), "rms_after_px": _finite(after[c]),
-                  "observations": int(np.sum(prob.obs_cam == c)), "pixel_sigma_px": float(prob.sigma[c]),
+                  "observations": int(np.sum(prob.obs_cam == c)), "outliers": int(outliers[c]),
+                  "pixel_sigma_px": float(prob.sigma[c]),
                   "prior": prob.priors[c].to_json()}
         cals[name] = _with_report(calibrations[name], report, deltas[c] if status == "ok" else None)
-        log.info("refine %s: rotation %.3f deg, centre %.4f m, marker RMS %.3f -> %.3f px (%d observations)",
-                 name, rot[c], shift[c], before[c], after[c], report["observations"])
+        log.info("refine %s (%s): rotation %.3f deg, centre %.4f m, rig image %.2f px, marker RMS %.3f -> %.3f px "
+                 "(%d observations)", name, status, rot[c], shift[c], image[c], before[c], after[c],
+                 report["observations"])
     return RefinementResult(cals, status, reason, common)
 
 

@@ -1,8 +1,8 @@
 """Rig-constrained refinement of the camera extrinsics (calibration/refine.py).
 
 Tracks are exact projections of a known swing through the TRUE calibrations plus 0.2 px
-noise (tests/reconstruct_fixtures.py); the refinement starts from extrinsics perturbed by
-about a degree and several centimetres, as a poorly seen board leaves them.
+noise (tests/reconstruct_fixtures.py); the refinement starts from the poses solvePnP gives
+on a small, far, nearly face-on board's corners with 0.2 px noise, as a real board image does.
 """
 
 from __future__ import annotations
@@ -13,22 +13,38 @@ import cv2
 import numpy as np
 import pytest
 
+from calibration.boards import world_board_points
 from calibration.io import CameraCalibration
 from calibration.refine import refine_extrinsics
 from pipeline.model.geometry import rig_points
 from pipeline.reconstruct import reconstruct
+from pipeline.session import Session
 from reconstruct_fixtures import (FRONT, SIDE, SynthConfig, angle_errors, look_at_camera, make_session,
                                   synth_tracks, truth_angles)
 
 SHORT = SynthConfig(duration_s=8.0, sigma_px=0.2, outlier_rate=0.01, drop_rate=0.0, seed=3)
+# a small board (9 x 6, 25 mm squares) 3 m away, nearly face-on to each camera: an ill-conditioned pose
+BOARDS = {"cam0": ([1.6, -0.1, 1.5], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]),
+          "cam1": ([0.9, -0.5, 1.5], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0])}
 
 
-def perturbed(cal: CameraCalibration, rot_deg: float, shift_m, axis) -> CameraCalibration:
-    """cal rotated by rot_deg about ``axis`` (camera frame) and its centre moved by shift_m (3,)."""
-    w = np.radians(rot_deg) * np.asarray(axis, float) / np.linalg.norm(axis)
-    R = cv2.Rodrigues(w)[0] @ cal.R
-    centre = cal.centre_W + np.asarray(shift_m, float)
-    return dataclasses.replace(cal, rvec=cv2.Rodrigues(R)[0].ravel(), tvec=-R @ centre)
+def with_boards(session: Session) -> Session:
+    """The session with each camera's world-board keys set (BOARDS)."""
+    cams = tuple(dataclasses.replace(c, board_origin_m=np.array(BOARDS[c.name][0]), board_x_axis=np.array(
+        BOARDS[c.name][1]), board_y_axis=np.array(BOARDS[c.name][2])) for c in session.cameras)
+    return dataclasses.replace(session, cameras=cams)
+
+
+def board_pose(session: Session, true: CameraCalibration, rng, sigma_px: float = 0.2) -> CameraCalibration:
+    """The calibration the board image gives: solvePnP on the true corners' pixels + noise."""
+    cam = next(c for c in session.cameras if c.name == true.camera)
+    obj = world_board_points(session.board, cam.board_origin_m, cam.board_x_axis, cam.board_y_axis)
+    uv = true.project(obj) + rng.normal(0.0, sigma_px, (len(obj), 2))
+    _, rvec, tvec = cv2.solvePnP(obj, uv.reshape(-1, 1, 2), true.K, true.dist, flags=cv2.SOLVEPNP_ITERATIVE)
+    start = dataclasses.replace(true, rvec=rvec.ravel(), tvec=tvec.ravel())
+    rms = float(np.sqrt(np.mean(np.sum((start.project(obj) - uv) ** 2, axis=1))))
+    start.extra = {"quality": {"extrinsics_rms_px": rms}}
+    return start
 
 
 def rig_pixel_error(cal: CameraCalibration, true: CameraCalibration) -> float:
@@ -38,42 +54,61 @@ def rig_pixel_error(cal: CameraCalibration, true: CameraCalibration) -> float:
     return float(np.max(np.linalg.norm(cal.project(P) - true.project(P), axis=1)))
 
 
+def rmse_deg(session, tracks, calibrations, truth) -> np.ndarray:
+    """(4,) RMSE (deg) of reconstruct() on these calibrations."""
+    return np.sqrt(np.nanmean(angle_errors(reconstruct(session, tracks, calibrations).angles, truth) ** 2, axis=0))
+
+
 @pytest.fixture(scope="module")
 def two_cameras(tmp_path_factory):
-    session = make_session(tmp_path_factory.mktemp("refine2"))
+    session = with_boards(make_session(tmp_path_factory.mktemp("refine2")))
     true = {"cam0": look_at_camera("cam0", FRONT), "cam1": look_at_camera("cam1", SIDE)}
+    for name, cal in true.items():
+        cal.camera = name
     tracks, truth, _ = synth_tracks(session, true, SHORT)
-    start = {"cam0": perturbed(true["cam0"], 0.8, [0.04, -0.02, 0.03], [1, 2, 0.5]),
-             "cam1": perturbed(true["cam1"], 0.6, [-0.03, 0.03, -0.02], [-1, 0.5, 1])}
+    rng = np.random.default_rng(7)
+    start = {name: board_pose(session, cal, rng) for name, cal in true.items()}
     return session, true, tracks, truth, start, refine_extrinsics(session, tracks, start)
 
 
 def test_two_cameras_recover_the_rig_projections_and_the_angles(two_cameras):
     session, true, tracks, truth, start, result = two_cameras
     assert result.status == "ok"
+    assert max(rig_pixel_error(start[n], true[n]) for n in true) > 1.0, "the board poses must be off"
     for name, cal in result.calibrations.items():
-        assert rig_pixel_error(start[name], true[name]) > 5.0, "the perturbation must matter"
         assert rig_pixel_error(cal, true[name]) < 0.3
         np.testing.assert_array_equal(cal.K, start[name].K)
         report = cal.extra["refinement"]
-        assert report["rms_after_px"] < 0.3 < report["rms_before_px"]
-        assert report["frames_used"] <= 200 and report["prior"]["kind"] == "diagonal"
-    before = np.sqrt(np.nanmean(angle_errors(reconstruct(session, tracks, start).angles, truth) ** 2, axis=0))
-    after = np.sqrt(np.nanmean(angle_errors(reconstruct(session, tracks, result.calibrations).angles,
-                                            truth) ** 2, axis=0))
-    assert np.all(before > 0.3), before
+        assert report["rms_after_px"] < 0.3 and report["rms_after_px"] < report["rms_before_px"]
+        assert report["frames_used"] <= 200 and report["prior"]["kind"] == "board"
+    before, after = rmse_deg(session, tracks, start, truth), rmse_deg(session, tracks, result.calibrations, truth)
+    assert np.max(before) > 0.2, before
     assert np.all(after <= 0.1), after
 
 
-def test_prior_keeps_a_single_camera_in_place(tmp_path):
+def test_prior_holds_the_gauge_of_true_poses(tmp_path):
+    """Rotating every camera about A changes no marker residual; the prior must keep them in place,
+    and a refinement that would barely move the rig's image is not applied."""
+    session = make_session(tmp_path)  # calibration files, no board: the default diagonal prior
+    true = {"cam0": look_at_camera("cam0", FRONT), "cam1": look_at_camera("cam1", SIDE)}
+    tracks, _, _ = synth_tracks(session, true, SHORT)
+    result = refine_extrinsics(session, tracks, true)
+    assert result.status == "skipped" and "already agree" in result.reason
+    for name, cal in result.calibrations.items():
+        report = cal.extra["refinement"]
+        assert report["prior"]["kind"] == "diagonal" and not report["applied"]
+        assert report["rotation_change_deg"] < 0.05 and report["centre_change_m"] < 0.005, report
+        assert report["image_change_px"] < 0.3
+        np.testing.assert_array_equal(cal.tvec, true[name].tvec)
+
+
+def test_a_single_camera_is_skipped(tmp_path):
     session = make_session(tmp_path, cameras=("cam1",))
     true = {"cam1": look_at_camera("cam1", SIDE)}
     tracks, _, _ = synth_tracks(session, true, SHORT)
     result = refine_extrinsics(session, tracks, true)
-    report = result.calibrations["cam1"].extra["refinement"]
-    assert result.status == "ok"
-    assert report["rotation_change_deg"] < 0.1 and report["centre_change_m"] < 0.01, report
-    assert rig_pixel_error(result.calibrations["cam1"], true["cam1"]) < 0.3
+    assert result.status == "skipped" and "two or more cameras" in result.reason
+    np.testing.assert_array_equal(result.calibrations["cam1"].rvec, true["cam1"].rvec)
 
 
 def test_no_usable_tracks_skip_without_an_exception(two_cameras):
