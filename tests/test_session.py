@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from pipeline.errors import SessionError
-from pipeline.session import REQUIRED, SEA_STATES, _SCHEMA, load_session
+from pipeline.session import SEA_STATES, load_session
+from pipeline.session_schema import _SCHEMA, REQUIRED
 from tests.conftest import REPO, replace_line
 
 
