@@ -137,8 +137,14 @@ def refine_extrinsics(session: Session, tracks: pd.DataFrame, calibrations: dict
     return _result(prob, calibrations, x, before, cost)
 
 
+def _log_unchanged(status: str, reason: str) -> None:
+    """A skipped refinement is routine (info); a rejected or failed one is worth a warning."""
+    level = logging.INFO if status == "skipped" else logging.WARNING
+    log.log(level, "refine: %s: %s; the board calibrations are used", status, reason)
+
+
 def _unchanged(calibrations: dict[str, CameraCalibration], status: str, reason: str) -> RefinementResult:
-    log.warning("refine: %s: %s; the board calibrations are used", status, reason)
+    _log_unchanged(status, reason)
     report = {"status": status, "reason": reason}
     cals = {name: _with_report(cal, {**report, "rotation_change_deg": 0.0, "centre_change_m": 0.0})
             for name, cal in calibrations.items()}
@@ -403,7 +409,7 @@ def _result(prob: _Problem, calibrations, x: np.ndarray, before: np.ndarray, cos
         status, reason = "skipped", (f"the board poses already agree with the rig: refining would move its "
                                      f"image by at most {image.max():.2f} px (< {MIN_EFFECT_PX} px)")
     if status != "ok":
-        log.warning("refine: %s: %s; the board calibrations are used", status, reason)
+        _log_unchanged(status, reason)
     common = {"status": status, "reason": reason, "frames_used": len(prob.q0), "cost": cost,
               "loss": f"cauchy, scale {LOSS_SCALE_PX} px"}
     cals = {}
