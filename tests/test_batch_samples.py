@@ -2,10 +2,10 @@
 processed by ``batch`` with 2 workers and on a local Dask cluster, give the same table as
 the runs one by one.
 
-Every session is a shortened copy (its first DURATION_S seconds, pipeline.session_copy).
-Even so it is slow: one 4-s session took 170 s on 2 cores (fit 39 s, error budget 110 s),
-and the test runs 3 sessions 3 times, so it is opt-in: PIPELINE_CAMPAIGN_TEST=1. The
-full-length campaign is scripts/campaign_samples.sh.
+The shipped samples run at full length (a shortened sea5 is too short to align on: the
+stage rightly refuses), plus a DURATION_S synthetic free swing. The three sessions run
+three times (about 8 minutes on 2 cores), so the test is opt-in: PIPELINE_CAMPAIGN_TEST=1.
+scripts/campaign_samples.sh runs the same campaign from the command line.
 """
 
 from __future__ import annotations
@@ -24,22 +24,21 @@ for _module in ("pipeline.track", "pipeline.align", "pipeline.reconstruct", "pip
     pytest.importorskip(_module, reason=f"needs {_module}")
 
 SAMPLES = ("free_swing", "sea5_antiswing")
-DURATION_S = 2.0
+DURATION_S = 4.0
 pytestmark = pytest.mark.skipif(os.environ.get("PIPELINE_CAMPAIGN_TEST") != "1",
                                 reason="slow (minutes): set PIPELINE_CAMPAIGN_TEST=1")
 
 
 @pytest.fixture(scope="module")
 def sessions(tmp_path_factory):
-    """Shortened copies of the shipped samples and one synthetic session of DURATION_S."""
-    from pipeline.session_copy import shortened_copy
+    """The shipped samples (read only: batch writes into its own folder) and one synthetic session."""
     from pipeline.synth import synthesize
 
     missing = [s for s in SAMPLES if not (REPO / "sample_data" / s / "session" / "session.toml").exists()]
     if missing:
         pytest.skip(f"needs sample_data/{', '.join(missing)}")
     root = tmp_path_factory.mktemp("campaign")
-    folders = [shortened_copy(REPO / "sample_data" / s / "session", root / s, DURATION_S) for s in SAMPLES]
+    folders = [REPO / "sample_data" / s / "session" for s in SAMPLES]
     scenario = (REPO / "sample_data" / "free_swing" / "scenario.toml").read_text()
     scenario = re.sub(r"(?m)^seed = \d+", "seed = 101", scenario)
     scenario = re.sub(r"(?m)^duration_s = [\d.]+", f"duration_s = {DURATION_S}", scenario)  # [simulation], [synth]
