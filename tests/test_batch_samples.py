@@ -52,6 +52,12 @@ def _comparable(table: pd.DataFrame) -> pd.DataFrame:
     return table.drop(columns=run_specific(table.columns)).reset_index(drop=True)
 
 
+def _assert_same(a: pd.DataFrame, b: pd.DataFrame) -> None:
+    """Equal tables, numbers to 1e-4 relative: worker processes may sum in another order
+    (BLAS, thread pools), which moves an optimum within its tolerance, far inside its std."""
+    pd.testing.assert_frame_equal(_comparable(a), _comparable(b), check_exact=False, rtol=1e-4, atol=1e-9)
+
+
 def test_campaign_pool_dask_and_one_by_one_agree(sessions, tmp_path):
     pool = batch.run_campaign(sessions, tmp_path / "pool", workers=2)
     assert list(pool["status"]) == ["ok"] * len(sessions), pool["error"].tolist()
@@ -59,7 +65,7 @@ def test_campaign_pool_dask_and_one_by_one_agree(sessions, tmp_path):
     assert [c for c in pool.columns if "swing_reduction" in c], "fit.json's swing reduction reached the table"
     assert (tmp_path / "pool" / "campaign.html").stat().st_size > 10_000, "figures embedded"
     dask = batch.run_campaign(sessions, tmp_path / "dask", workers=2, scheduler="local")
-    pd.testing.assert_frame_equal(_comparable(dask), _comparable(pool))
+    _assert_same(dask, pool)
     folders = batch.run_folders(sessions, tmp_path / "serial")
     serial = order_columns(pd.DataFrame([batch.run_one(s, r) for s, r in zip(sessions, folders)]))
-    pd.testing.assert_frame_equal(_comparable(serial), _comparable(pool))
+    _assert_same(serial, pool)
