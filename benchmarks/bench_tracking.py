@@ -1,10 +1,14 @@
-"""Decode-only vs decode + track on the same two-camera 960x720 PNG session, in one run.
+"""Decode-only vs decode + track + reconstruct on the same two-camera 960x720 PNG session, in one run.
 
-    /work/venv/bin/python benchmarks/bench_tracking.py [--frames 300] [--keep DIR]
+    /work/venv/bin/python benchmarks/bench_tracking.py [--frames 300] [--video] [--keep DIR]
 
 Writes a synthetic session (two cameras, hook and payload markers of the same colour,
-cables, noise), then times (1) reading every frame through pipeline.frames and
-(2) pipeline.track.track_session, and prints frames per second and the ratio.
+cables, noise; PNG frames, or mp4v videos with --video), then times on the same frames (1) reading every frame through
+pipeline.frames, the cameras one after the other and concurrently (one thread each, as
+the tracker reads them), (2) pipeline.track.track_session (cameras concurrent), and
+(3) pipeline.reconstruct.reconstruct on the resulting tracks with the session's
+calibrations; prints wall and CPU time, frames per second per camera and the ratio of
+(2) + (3) to the concurrent decode. Also logs /proc/loadavg before and after.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import shutil
 import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -26,6 +31,7 @@ from calibration.io import CameraCalibration, save_calibration  # noqa: E402
 from pipeline.frames import open_frames  # noqa: E402
 from pipeline.model.geometry import rig_points  # noqa: E402
 from pipeline.session import load_session  # noqa: E402
+from pipeline.reconstruct import reconstruct  # noqa: E402
 from pipeline.track import track_session  # noqa: E402
 
 log = logging.getLogger("bench_tracking")
@@ -66,7 +72,7 @@ def _camera(name: str, yaw_deg: float) -> CameraCalibration:
     return CameraCalibration(name, SIZE, K, np.zeros(5), cv2.Rodrigues(R)[0].ravel(), -R @ centre, 0.1)
 
 
-def write_session(folder: Path, n: int) -> None:
+def write_session(folder: Path, n: int, video: bool = False) -> None:
     cams = {"cam0": _camera("cam0", 0.0), "cam1": _camera("cam1", 70.0)}
     rng = np.random.default_rng(0)
     t = np.arange(n) * 0.02
@@ -77,7 +83,11 @@ def write_session(folder: Path, n: int) -> None:
     blocks = []
     for name, cal in cams.items():
         save_calibration(cal, folder / "calib" / f"{name}.json")
-        (folder / name).mkdir(parents=True)
+        writer = None
+        if video:
+            writer = cv2.VideoWriter(str(folder / f"{name}.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 50.0, SIZE)
+        else:
+            (folder / name).mkdir(parents=True)
         for k in range(n):
             img = background + rng.normal(0, 3, background.shape).astype(np.float32)
             (a, m, p) = cal.project(np.array([A_W, M[k], K[k]]))
@@ -87,38 +97,71 @@ def write_session(folder: Path, n: int) -> None:
             for c in (m, p):
                 cv2.circle(img, (int(c[0] * 16), int(c[1] * 16)), int(800 * 0.05 / 3 * 16), (40, 40, 200),
                            -1, cv2.LINE_AA, shift=4)
-            cv2.imwrite(str(folder / name / f"frame_{k:06d}.png"), np.clip(img, 0, 255).astype(np.uint8))
-        blocks.append(f'[[camera]]\nname = "{name}"\nsource = "{name}"\ncalibration = "calib/{name}.json"\n')
+            img = np.clip(img, 0, 255).astype(np.uint8)
+            if writer is not None:
+                writer.write(img)
+            else:
+                cv2.imwrite(str(folder / name / f"frame_{k:06d}.png"), img)
+        if writer is not None:
+            writer.release()
+        source = f"{name}.mp4" if video else name
+        blocks.append(f'[[camera]]\nname = "{name}"\nsource = "{source}"\ncalibration = "calib/{name}.json"\n')
     (folder / "session.toml").write_text(TOML.format(cameras="\n".join(blocks)))
+
+
+def _decode(camera, interval_s: float) -> int:
+    """Frames read (images not None) from one camera."""
+    return sum(f.image is not None for f in open_frames(camera, interval_s))
+
+
+def _timed(fn):
+    """(result, wall s, process CPU s) of fn()."""
+    w0, c0 = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - w0, time.process_time() - c0
+
+
+def _loadavg() -> str:
+    try:
+        return Path("/proc/loadavg").read_text().strip()
+    except OSError:
+        return "n/a"
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=300)
+    parser.add_argument("--video", action="store_true", help="mp4v videos instead of PNG frames")
     parser.add_argument("--keep", type=Path, help="write the session here and keep it")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     folder = args.keep or Path(tempfile.mkdtemp(prefix="bench_tracking_"))
     try:
         if not (folder / "session.toml").exists():
-            write_session(folder, args.frames)
+            write_session(folder, args.frames, args.video)
         session = load_session(folder)
-        n = 0
-        t0 = time.perf_counter()
-        for cam in session.cameras:
-            n += sum(f.image is not None for f in open_frames(cam, session.frame_interval_s))
-        decode = time.perf_counter() - t0
         from calibration import calibrate_camera
         cals = {c.name: calibrate_camera(session, c) for c in session.cameras}
-        t0 = time.perf_counter()
-        tracks = track_session(session, cals)
-        track = time.perf_counter() - t0
+        dt, cams = session.frame_interval_s, session.cameras
+        log.info("load before: %s", _loadavg())
+        n, seq, seq_cpu = _timed(lambda: sum(_decode(c, dt) for c in cams))
+        with ThreadPoolExecutor(len(cams)) as pool:
+            _, dec, dec_cpu = _timed(lambda: sum(pool.map(lambda c: _decode(c, dt), cams)))
+        tracks, track, track_cpu = _timed(lambda: track_session(session, cals))
+        _, rec, rec_cpu = _timed(lambda: reconstruct(session, tracks, cals, None,
+                                                     {"method": "none", "offset_s": None, "drift_ppm": None}))
+        log.info("load after:  %s", _loadavg())
+        per_cam = n / len(cams)
         ok = (tracks.status == "ok").mean()
-        per_cam = n / len(session.cameras)
-        log.info("frames: %d per camera x %d cameras, %d x %d", per_cam, len(session.cameras), *SIZE)
-        log.info("decode only:    %.2f s  (%.0f frames/s per camera)", decode, per_cam / decode)
-        log.info("decode + track: %.2f s  (%.0f frames/s per camera), ratio %.2f, ok %.1f %%",
-                 track, per_cam / track, track / decode, 100 * ok)
+        log.info("frames: %d per camera x %d cameras, %d x %d; ok %.1f %%", per_cam, len(cams), *SIZE, 100 * ok)
+        for label, wall, cpu in (("decode, cameras in turn", seq, seq_cpu),
+                                 ("decode, cameras concurrent", dec, dec_cpu),
+                                 ("decode + track (concurrent)", track, track_cpu), ("reconstruct", rec, rec_cpu),
+                                 ("decode + track + reconstruct", track + rec, track_cpu + rec_cpu)):
+            log.info("%-30s %6.2f s wall (%4.0f frames/s per camera), %6.2f s CPU (%.1f ms per camera frame)",
+                     label, wall, per_cam / wall, cpu, 1e3 * cpu / n)
+        log.info("ratio (decode + track + reconstruct) / concurrent decode: %.2f; CPU use %.2f cores",
+                 (track + rec) / dec, track_cpu / track)
     finally:
         if args.keep is None:
             shutil.rmtree(folder)

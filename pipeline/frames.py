@@ -141,6 +141,17 @@ class FrameSource:
         return len(self.index)
 
     @property
+    def chroma_subsampled(self) -> bool:
+        """True for a video whose codec stores colour at reduced resolution (4:2:0, 4:2:2)."""
+        if self.kind != "video":
+            return False
+        cap = cv2.VideoCapture(str(self.camera.source), cv2.CAP_FFMPEG)
+        try:
+            return int(cap.get(cv2.CAP_PROP_CODEC_PIXEL_FORMAT)).to_bytes(4, "little") in _SUBSAMPLED_FORMATS
+        finally:
+            cap.release()
+
+    @property
     def image_size(self) -> tuple[int, int]:
         """(width, height): as given, else that of the first readable frame."""
         if self._size is None:
@@ -210,6 +221,8 @@ class FrameSource:
 
 
 _GREY_FORMATS = (b"Y800", b"GREY", b"Y16 ", b"Y1\x00\x10")  # FourCCs of grey pixel formats
+_SUBSAMPLED_FORMATS = (b"I420", b"IYUV", b"YV12", b"NV12", b"NV21", b"YUY2", b"YUYV", b"UYVY", b"Y42B", b"YV16",
+                       b"Y41B", b"J420", b"J422")  # FourCCs of YUV formats with subsampled chroma
 
 
 def _open_video(path: Path) -> cv2.VideoCapture:

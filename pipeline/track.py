@@ -6,7 +6,10 @@ frames are handled), or its last centre while briefly lost, or, when never seen 
 for LOST_FRAMES frames, the whole image region the rig's geometry allows
 (pipeline.track_identify). Large boxes are searched on a downsampled image first and
 refined at full resolution. Blobs that are too thin (cables), of the wrong size, or too
-far from the marker they hang on are ``rejected``; look-alikes are assigned jointly.
+far from the marker they hang on are ``rejected``; look-alikes are assigned jointly. An
+accepted colour blob's centre in a chroma-subsampled video is that of a circle fitted to its
+silhouette (pipeline.track_centre); elsewhere the blob's centroid.
+The cameras are tracked concurrently, one thread each, every one decoding ahead.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import cv2
@@ -25,6 +29,7 @@ from calibration.io import CameraCalibration
 from pipeline.errors import DataError
 from pipeline.frames import Frame, open_frames
 from pipeline.session import Session
+from pipeline.track_centre import edge_signal_bright, silhouette_centre
 from pipeline.track_detect import Blob, bright_score, color_reference, color_score, crop, find_blobs
 from pipeline.track_identify import (MarkerPrior, assign, blob_problem, blob_quality, cable_limits,
                                      cable_violations, marker_priors)
@@ -53,8 +58,10 @@ def _scorer(prior: MarkerPrior):
 class CameraTracker:
     """Tracks all markers of a session in one camera, frame by frame."""
 
-    def __init__(self, session: Session, cal: CameraCalibration):
+    def __init__(self, session: Session, cal: CameraCalibration, silhouette: bool = False):
+        """silhouette: centre colour markers by their silhouette (for chroma-subsampled video)."""
         self.camera = cal.camera
+        self.silhouette = silhouette
         self.priors = marker_priors(session, cal)
         self.limits = cable_limits(session, cal, self.priors)
         self.states = {name: _State() for name in self.priors}
@@ -63,6 +70,7 @@ class CameraTracker:
         for name, prior in self.priors.items():
             self.groups.setdefault(prior.group, []).append(name)
         self._warned_grey = False
+        self._scored: list[tuple] = []
 
     def predict(self, name: str, t_s: float) -> tuple[np.ndarray, float, tuple[int, int, int, int]]:
         """Prediction (2,) px, reach (px) and search box (x0, y0, x1, y1) for one marker."""
@@ -93,7 +101,9 @@ class CameraTracker:
         min_area = max(3.0, 0.05 * np.pi * r * r)
         pixels = roi.shape[0] * roi.shape[1]
         if pixels <= COARSE_PX:
-            return find_blobs(score_fn(roi), off, min_area)
+            score = score_fn(roi)
+            self._scored.append((self.priors[name].group, off, score))
+            return find_blobs(score, off, min_area)
         k = math.ceil(math.sqrt(pixels / COARSE_PX))
         small = cv2.resize(roi, (roi.shape[1] // k, roi.shape[0] // k), interpolation=cv2.INTER_AREA)
         blobs = []
@@ -108,6 +118,7 @@ class CameraTracker:
     def process(self, frame: Frame) -> list[tuple]:
         """Rows (frame, t_s, camera, marker, u, v, quality, status) for one frame."""
         results: dict[str, tuple] = {}
+        self._scored = []  # (group, offset (x0, y0), score (h, w)) of this frame's search boxes
         if frame.image is None:
             results = {name: (np.nan, np.nan, 0.0, "missing") for name in self.priors}
         else:
@@ -137,7 +148,8 @@ class CameraTracker:
         for name in names:
             if name in chosen:
                 blob = good[chosen[name]][0]
-                out[name] = (blob.u, blob.v, blob_quality(blob, self.priors[name]), "ok")
+                u, v = self._centre(image, blob, name)
+                out[name] = (u, v, blob_quality(blob, self.priors[name]), "ok")
                 continue
             near = [(b, p) for b, p in bad if np.hypot(b.u - preds[name][0], b.v - preds[name][1]) <= reach[name]]
             if near:
@@ -147,6 +159,34 @@ class CameraTracker:
             else:
                 out[name] = (np.nan, np.nan, 0.0, "missing")
         return out
+
+    def _centre(self, image: np.ndarray, blob: Blob, name: str) -> tuple[float, float]:
+        """The centre (u, v) px: the silhouette's (pipeline.track_centre) for colour markers in
+        chroma-subsampled video, else the blob's centroid.
+
+        In a 4:2:0 video the colour score is at half resolution; the silhouette's edges are
+        found in the full-resolution grey level, guided by the score. With full-resolution
+        colour (PNG, lossless video) and for bright markers (under a ring light) the centroid
+        is the less noisy (docs/tracking.md gives both methods' figures).
+        """
+        if not self.silhouette or self.priors[name].marker.appearance != "color":
+            return blob.u, blob.v
+        half = int(2.0 * blob.radius + 8)
+        box = (int(blob.u) - half, int(blob.v) - half, int(blob.u) + half + 2, int(blob.v) + half + 2)
+        roi, (x0, y0) = crop(image, box)
+        guide = self._cached_score(self.priors[name].group, x0, y0, roi.shape[:2])
+        if guide is None:
+            guide = self.scorers[name](roi)
+        fit = silhouette_centre(edge_signal_bright(roi), (blob.u - x0, blob.v - y0), blob.radius, guide, passes=1)
+        return (blob.u, blob.v) if fit is None else (float(fit[0] + x0), float(fit[1] + y0))
+
+    def _cached_score(self, group: tuple, x0: int, y0: int, shape: tuple[int, int]) -> np.ndarray | None:
+        """The score (h, w) at (x0, y0) cut from a search box of this frame that holds it, or None."""
+        h, w = shape
+        for g, (ox, oy), score in self._scored:
+            if g == group and ox <= x0 and oy <= y0 and x0 + w <= ox + score.shape[1] and y0 + h <= oy + score.shape[0]:
+                return score[y0 - oy:y0 - oy + h, x0 - ox:x0 - ox + w]
+        return None
 
     def _check_cables(self, results: dict[str, tuple]) -> None:
         ok = {n: np.array(r[:2]) for n, r in results.items() if r[3] == "ok"}
@@ -166,24 +206,35 @@ class CameraTracker:
                     state.history.clear()
 
 
-def track_camera(session: Session, camera, cal: CameraCalibration) -> pd.DataFrame:
-    """tracks.csv rows of one camera (DataFrame with COLUMNS)."""
+def track_camera(session: Session, camera, cal: CameraCalibration, position: int = 0) -> pd.DataFrame:
+    """tracks.csv rows of one camera (DataFrame with COLUMNS); position: its progress bar's line."""
     source = open_frames(camera, session.frame_interval_s, image_size=cal.image_size)
-    tracker = CameraTracker(session, cal)
+    tracker = CameraTracker(session, cal, silhouette=source.chroma_subsampled)
     rows = []
-    for frame in tqdm(source, desc=f"track {camera.name}", total=len(source), unit="frame", leave=False):
+    for frame in tqdm(source, desc=f"track {camera.name}", total=len(source), unit="frame", leave=False,
+                      position=position):
         rows.extend(tracker.process(frame))
     return pd.DataFrame(rows, columns=COLUMNS)
 
 
-def track_session(session: Session, calibrations: dict[str, CameraCalibration]) -> pd.DataFrame:
-    """tracks.csv for all cameras: one row per camera x marker x frame (see the contract)."""
-    parts = []
+def track_session(session: Session, calibrations: dict[str, CameraCalibration],
+                  concurrent: bool = True) -> pd.DataFrame:
+    """tracks.csv for all cameras: one row per camera x marker x frame (see the contract).
+
+    concurrent: every camera on its own thread (decoding and scoring release the GIL, so
+    the cores share the work); else one camera after the other. Same rows either way.
+    """
     for camera in session.cameras:
         if camera.name not in calibrations:
             raise DataError(f"camera '{camera.name}': no calibration given to the tracker")
-        parts.append(track_camera(session, camera, calibrations[camera.name]))
-        counts = parts[-1]["status"].value_counts().to_dict()
+    jobs = [(camera, calibrations[camera.name], i) for i, camera in enumerate(session.cameras)]
+    if concurrent and len(jobs) > 1:
+        with ThreadPoolExecutor(max_workers=len(jobs), thread_name_prefix="track") as pool:
+            parts = list(pool.map(lambda job: track_camera(session, *job), jobs))
+    else:
+        parts = [track_camera(session, *job) for job in jobs]
+    for (camera, _, _), part in zip(jobs, parts):
+        counts = part["status"].value_counts().to_dict()
         log.info("camera '%s': %s", camera.name, ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
     tracks = pd.concat(parts, ignore_index=True)
     return tracks.astype({"frame": np.int64, "t_s": float, "u_px": float, "v_px": float, "quality": float})

@@ -11,12 +11,11 @@ Scores are in [0, 1] per pixel:
 * ``bright`` markers: (I - background) / (peak - background) in the ROI, the background
   being the ROI's median, so a blob is cut at half its height above the background.
 
-The centre is the score-weighted centroid of the blob's pixels (sub-pixel). For a
-colour sphere the score is nearly flat over the disc, so the centroid is that of the
-silhouette; a specular highlight (no chroma) leaves a hole and biases the centre away
-from it by (hole area / disc area) x (hole offset), typically < 0.1 px. For a bright
-sphere the weights follow the shading, which biases the centre toward the lit side by
-a fraction of the radius; see docs/tracking.md.
+A blob's centre is the score-weighted centroid of its pixels (sub-pixel). For a bright
+sphere the weights follow the shading, which biases the centre toward the lit side when
+the light is not at the camera. For colour markers the tracker replaces it by the
+silhouette's centre (pipeline.track_centre): the colour score of a 4:2:0 video is at half
+resolution and its edge moves with the background's brightness; see docs/tracking.md.
 """
 
 from __future__ import annotations

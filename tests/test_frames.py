@@ -116,3 +116,17 @@ def test_unusable_sources_are_data_errors(tmp_path):
     bad.write_text("frame,time\n0,0\n")
     with pytest.raises(DataError, match="bad.csv: missing column 't_s'"):
         open_frames(Camera(name="c", source=cam.source, timestamps=bad), 0.1)
+
+
+@pytest.mark.parametrize("fourcc, name, subsampled", [("mp4v", "v.mp4", True), ("MJPG", "v.avi", True),
+                                                      ("FFV1", "v.mkv", False)])
+def test_chroma_subsampling_of_video_sources(tmp_path, fourcc, name, subsampled):
+    """4:2:0 video (mp4v, MJPG) has half-resolution colour: the tracker centres by silhouette there."""
+    path = tmp_path / name
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), 30, (32, 24), True)
+    for img in _frames(3, shape=(24, 32, 3)):
+        writer.write(img)
+    writer.release()
+    assert open_frames(Camera(name="cam0", source=path, timestamps=None), 0.03).chroma_subsampled is subsampled
+    png = _png_camera(tmp_path / "png", _frames(2), [0, 1])
+    assert open_frames(png, 0.03).chroma_subsampled is False

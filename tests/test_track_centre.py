@@ -1,0 +1,104 @@
+"""Silhouette centres: unbiased on a shaded sphere, robust to a cable across the marker;
+cameras tracked concurrently give the same tracks as one after the other."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+
+import synthetic_scenes as ss
+from pipeline.frames import Frame
+from pipeline.session import load_session
+from pipeline.track import CameraTracker, track_session
+from pipeline.track_centre import edge_signal_bright, fit_circle, silhouette_centre
+from pipeline.track_detect import bright_score, find_blobs
+
+RED = (40, 40, 200)
+WHITE = (250, 250, 250)
+# hook positions spread over sub-pixel phases: world x, z offsets (m) from straight below A
+OFFSETS = [(0.013 * k, -0.007 * k) for k in range(10)]
+
+
+def _tracker(tmp_path, appearance):
+    folder = ss.write_session(tmp_path, [np.zeros((240, 320, 3), np.uint8)], appearance=appearance,
+                              hook_bgr=RED, double=False)
+    return CameraTracker(load_session(folder), ss.side_camera(), silhouette=True)
+
+
+def _centres(tracker, bgr, grey, cable=False, seed=0):
+    """Tracked (N, 2) and true (N, 2) hook centres over OFFSETS, strongly shaded (ambient 0.35)."""
+    cal, rng = ss.side_camera(), np.random.default_rng(seed)
+    found, truth = [], []
+    for n, (dx, dz) in enumerate(OFFSETS):
+        m = ss.A_W + np.array([dx, 0.0, -ss.L1 + dz])
+        img = ss.render(cal, [(m, 0.06, bgr)], cables=[(ss.A_W, m)], rng=rng, grey=grey)
+        uv = cal.project(m)[0]
+        if cable:  # a dark 1.5 px cable in front of the marker, 0.4 radius from its centre
+            r = ss.FOCAL * 0.06 / cal.to_camera(m)[0, 2]
+            p0, p1 = uv + (-2 * r, 0.4 * r - 0.5 * r), uv + (2 * r, 0.4 * r + 0.5 * r)
+            line = np.zeros(img.shape[:2], np.float32)
+            cv2.line(line, tuple(int(round(c * 16)) for c in p0), tuple(int(round(c * 16)) for c in p1), 1.0, 2,
+                     cv2.LINE_AA, shift=4)
+            dark = 1 - 0.7 * line
+            img = (img * (dark[..., None] if img.ndim == 3 else dark)).astype(np.uint8)
+        tracker.states = {k: type(v)() for k, v in tracker.states.items()}  # each frame from scratch
+        row = tracker.process(Frame(n, n * 0.02, img))[0]
+        assert row[7] == "ok"
+        found.append(row[4:6])
+        truth.append(uv)
+    return np.array(found, float), np.array(truth)
+
+
+def test_shaded_sphere_centre_unbiased(tmp_path):
+    """Lit from the upper left, ambient 0.35: the colour score's weighted centroid leaned
+    0.19 px toward the light (the dim limb scores low against a bright background)."""
+    found, truth = _centres(_tracker(tmp_path, "color"), RED, False)
+    err = found - truth
+    assert np.linalg.norm(err.mean(axis=0)) <= 0.1
+    assert np.linalg.norm(err, axis=1).max() <= 0.15
+
+
+def test_silhouette_of_diffuse_white_sphere_in_grey():
+    """The fit itself on a bright marker (the tracker keeps the centroid for those, 2.07 px
+    toward the light here): 0.25 px, its unlit limb being darker than the background."""
+    cal, rng = ss.side_camera(), np.random.default_rng(1)
+    err = []
+    for dx, dz in OFFSETS:
+        m = ss.A_W + np.array([dx, 0.0, -ss.L1 + dz])
+        img = ss.render(cal, [(m, 0.06, WHITE)], cables=[(ss.A_W, m)], rng=rng, grey=True)
+        blob = max(find_blobs(bright_score(img)), key=lambda b: b.area)
+        fit = silhouette_centre(edge_signal_bright(img), (blob.u, blob.v), blob.radius)
+        err.append(fit - cal.project(m)[0])
+    assert np.linalg.norm(np.mean(err, axis=0)) <= 0.3
+
+
+def test_cable_across_marker_does_not_move_centre(tmp_path):
+    tracker = _tracker(tmp_path, "color")
+    clean, truth = _centres(tracker, RED, False)
+    crossed, _ = _centres(tracker, RED, False, cable=True)
+    assert np.linalg.norm(crossed - clean, axis=1).max() <= 0.2
+    assert np.linalg.norm(crossed - truth, axis=1).max() <= 0.25
+
+
+def test_circle_fit_rejects_outliers():
+    a = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    pts = np.stack([5 + 7 * np.cos(a), -3 + 7 * np.sin(a)], 1)
+    pts[:6] += 2.5 * np.stack([np.cos(a[:6]), np.sin(a[:6])], 1)  # a cable's edge beyond the rim
+    centre, radius, keep = fit_circle(pts)
+    np.testing.assert_allclose(centre, [5, -3], atol=1e-6)
+    assert radius == pytest.approx(7) and not keep[:6].any() and keep[6:].all()
+
+
+def test_cameras_tracked_concurrently_match_sequential(tmp_path):
+    frames, _ = ss.rig_frames(np.arange(20) * 0.02, np.random.default_rng(4), payload_bgr=(200, 60, 40))
+    folder = ss.write_session(tmp_path, frames, payload_bgr=(200, 60, 40))
+    with open(folder / "session.toml", "a") as f:
+        f.write('\n[[camera]]\nname = "cam1"\nsource = "cam0"\ncalibration = "calib/cam0.json"\n')
+    session = load_session(folder)
+    cals = {"cam0": ss.side_camera("cam0"), "cam1": ss.side_camera("cam1")}
+    together = track_session(session, cals, concurrent=True)
+    apart = track_session(session, cals, concurrent=False)
+    assert set(together.camera) == {"cam0", "cam1"} and (together.status == "ok").all()
+    pd.testing.assert_frame_equal(together, apart)
