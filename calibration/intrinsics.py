@@ -49,6 +49,7 @@ class IntrinsicsResult:
     views: list[View]  # accepted, in the order of per_view_px
     per_view_px: np.ndarray  # (V,)
     std: dict[str, float]  # 1-sigma of fx, fy, cx, cy, k1..k3
+    cov: np.ndarray  # (9, 9) covariance of fx, fy, cx, cy, k1, k2, p1, p2, k3 (correlations kept)
     rejected: list[dict] = field(default_factory=list)  # {"image", "reason"}
 
 
@@ -98,9 +99,31 @@ def _calibrate(views: list[View], board: Board, size: tuple[int, int]):
     obj = board_points(board).astype(np.float32)
     object_points = [obj[v.indices] for v in views]
     image_points = [v.image_points.astype(np.float32).reshape(-1, 1, 2) for v in views]
-    rms, K, dist, _, _, std_in, _, per_view = cv2.calibrateCameraExtended(
+    rms, K, dist, rvecs, tvecs, std_in, _, per_view = cv2.calibrateCameraExtended(
         object_points, image_points, size, None, None)
-    return rms, K, dist.ravel()[:5], std_in.ravel(), per_view.ravel()
+    dist = dist.ravel()[:5]
+    cov = intrinsics_covariance(object_points, image_points, K, dist, rvecs, tvecs)
+    return rms, K, dist, std_in.ravel(), per_view.ravel(), cov
+
+
+def intrinsics_covariance(object_points, image_points, K, dist, rvecs, tvecs) -> np.ndarray:
+    """Full covariance (9, 9) of fx, fy, cx, cy, k1, k2, p1, p2, k3 from the calibration's normal equations.
+
+    The Gauss-Newton information of the intrinsics with every view's pose eliminated (Schur
+    complement), scaled by the residual variance as calibrateCameraExtended does; its diagonal
+    is that function's std squared, and the off-diagonal keeps the correlations (fx-fy,
+    cx-pose, k1-k2-k3) without which independent draws misproject by far more than the RMS.
+    """
+    info, sq, n_res = np.zeros((9, 9)), 0.0, 0
+    for obj, img, rvec, tvec in zip(object_points, image_points, rvecs, tvecs):
+        proj, J = cv2.projectPoints(obj, rvec, tvec, K, dist)
+        Jp, Jk = J[:, :6], J[:, 6:15]
+        B = Jk.T @ Jp
+        info += Jk.T @ Jk - B @ np.linalg.solve(Jp.T @ Jp, B.T)
+        sq += float(np.sum((proj - img) ** 2))
+        n_res += J.shape[0]
+    sigma2 = sq / max(n_res - 9 - 6 * len(rvecs), 1)
+    return sigma2 * np.linalg.inv(info)
 
 
 def _too_few_message(camera: str, spec: Path, n_images: int, n_usable: int, rejected: list[dict]) -> str:
@@ -123,7 +146,7 @@ def calibrate_intrinsics(spec: Path, board: Board, camera: str) -> IntrinsicsRes
     while True:
         if len(views) < MIN_VIEWS:
             raise DataError(_too_few_message(camera, spec, len(paths), len(views), rejected))
-        rms, K, dist, std_in, per_view = _calibrate(views, board, size)
+        rms, K, dist, std_in, per_view, cov = _calibrate(views, board, size)
         worst = int(np.argmax(per_view))
         limit = max(OUTLIER_FACTOR * float(np.median(per_view)), OUTLIER_FLOOR_PX)
         if per_view[worst] <= limit or len(views) == MIN_VIEWS:
@@ -134,4 +157,4 @@ def calibrate_intrinsics(spec: Path, board: Board, camera: str) -> IntrinsicsRes
         views.pop(worst)
     std = {name: float(s) for name, s in zip(_STD_NAMES, std_in)}
     return IntrinsicsResult(K=K, dist=np.asarray(dist, float), rms_px=float(rms), image_size=size,
-                            views=views, per_view_px=per_view, std=std, rejected=rejected)
+                            views=views, per_view_px=per_view, std=std, cov=cov, rejected=rejected)

@@ -26,7 +26,7 @@ def corner_coverage(points: np.ndarray, image_size: tuple[int, int]) -> float:
 
 
 def quality_report(camera: str, intr: IntrinsicsResult, extr: ExtrinsicsResult | None) -> dict:
-    """JSON-ready report: RMS, per-image errors, rejected images, parameter std, coverage, warnings."""
+    """JSON-ready report: RMS, per-image errors, rejected images, parameter std and covariance, coverage, warnings."""
     points = np.concatenate([v.image_points for v in intr.views])
     coverage = corner_coverage(points, intr.image_size)
     warnings = []
@@ -46,6 +46,7 @@ def quality_report(camera: str, intr: IntrinsicsResult, extr: ExtrinsicsResult |
         "images_used": len(intr.views),
         "rejected": intr.rejected,
         "std": intr.std,
+        "cov": intr.cov.tolist(),  # fx, fy, cx, cy, k1, k2, p1, p2, k3: the correlations the std leave out
         "coverage": coverage,
         "extrinsics_rms_px": None if extr is None else extr.rms_px,
         "warnings": warnings,

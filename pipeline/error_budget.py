@@ -18,13 +18,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pipeline.error_budget_twin import (Twin, add_pixel_noise, exact_tracks, perturbed_calibration, render_twin,
-                                       workspace_points)
+from pipeline.error_budget_twin import Twin, add_pixel_noise, exact_tracks, render_twin
 from pipeline.errors import StageError
 from pipeline.frames import frame_index, open_frames
 from pipeline.platform_log import read_platform_log
 from pipeline.reconstruct import reconstruct
 from pipeline.reconstruct_inputs import measurement_rows, pixel_noise_guess
+from pipeline.reconstruct_std import board_corners, perturbed_calibration
 from pipeline.report.artifacts import Results, angle_matrix, load_results, platform_motion, residuals
 from pipeline.session import ANGLES, Session
 from pipeline.synth.render import Imaging
@@ -62,8 +62,8 @@ def estimate_error_budget(session: Session, results_dir: Path, *, twin_duration_
     noisy = lambda **kw: exact_tracks(twin, sigma_px=sigma, rng=np.random.default_rng(seed), **kw)  # noqa: E731
     e0, e_noise = run(session, exact_tracks(twin)), run(session, noisy())
     excess = lambda e, ref: {a: float(np.sqrt(max(0.0, e[a] ** 2 - ref[a] ** 2))) for a in ref}  # noqa: E731
-    reference = workspace_points(twin)
-    cal_ms = [run(session, noisy(calibrations={c: perturbed_calibration(cal, rng, reference)
+    boards = {c: board_corners(session, c) for c in twin.calibrations}
+    cal_ms = [run(session, noisy(calibrations={c: perturbed_calibration(cal, rng, boards[c])
                                                for c, cal in twin.calibrations.items()}))
               for _ in range(calibration_draws)]
     sources = {

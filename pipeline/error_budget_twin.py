@@ -14,7 +14,6 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pandas as pd
 
@@ -29,7 +28,6 @@ from pipeline.synth.writer import FrameSink, write_timestamps
 
 log = logging.getLogger(__name__)
 
-UNKNOWN_RMS_PX = 0.5  # calibration uncertainty assumed when a file states no RMS at all
 BLUR_SUBSTEPS = 9  # instants averaged over the exposure for the track-level blur
 
 
@@ -148,45 +146,3 @@ def add_pixel_noise(tracks: pd.DataFrame, sigma_px: dict[str, float], rng: np.ra
     for col in ("u_px", "v_px"):
         out[col] = out[col].to_numpy(float) + s * rng.standard_normal(len(out))
     return out
-
-
-def perturbed_calibration(cal: CameraCalibration, rng: np.random.Generator, reference_W: np.ndarray) -> CameraCalibration:
-    """One Monte Carlo draw of a calibration within its uncertainty (docs/error-budget.md).
-
-    fx, fy, cx, cy get the quality report's 1-sigma (extra['quality']['std']; else rms_px).
-    As in a real calibration, the pose then absorbs what it can: it is re-solved (solvePnP)
-    so that the reference points reference_W (n, 3), spread over the rig's workspace, project
-    where the nominal calibration puts them; then the pose gets its own 1-sigma: rms / f rad
-    in rotation, rms / f x the camera's distance to the reference in translation, rms being the
-    world-board RMS (quality.extrinsics_rms_px, else rms_px, UNKNOWN_RMS_PX if none). The
-    distortion is not drawn: its marginal std is dominated by the k1-k2-k3 correlation, and
-    independent draws would misproject by far more than the calibration's RMS.
-    """
-    quality = cal.extra.get("quality") or {}
-    rms = next((float(r) for r in (quality.get("extrinsics_rms_px"), cal.rms_px)
-                if r is not None and np.isfinite(r)), UNKNOWN_RMS_PX)
-    std = quality.get("std") or {}
-    draw = rng.standard_normal(4) * np.array([float(std.get(k, rms)) for k in ("fx", "fy", "cx", "cy")])
-    K = np.array(cal.K, float)
-    K[0, 0], K[1, 1], K[0, 2], K[1, 2] = K[0, 0] + draw[0], K[1, 1] + draw[1], K[0, 2] + draw[2], K[1, 2] + draw[3]
-    ref = np.asarray(reference_W, float).reshape(-1, 3)
-    ok, rvec, tvec = cv2.solvePnP(ref, cal.project(ref), K, np.asarray(cal.dist, float),
-                                  np.asarray(cal.rvec, float).copy(), np.asarray(cal.tvec, float).copy(),
-                                  useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE)
-    if not ok:
-        rvec, tvec = np.asarray(cal.rvec, float), np.asarray(cal.tvec, float)
-    angle = rms / float(K[0, 0])
-    distance = float(np.linalg.norm(cal.to_camera(ref.mean(axis=0))[0]))
-    rvec = rvec.ravel() + rng.standard_normal(3) * angle
-    tvec = tvec.ravel() + rng.standard_normal(3) * angle * distance
-    return dataclasses.replace(cal, K=K, rvec=rvec, tvec=tvec)
-
-
-def workspace_points(twin: Twin, n: int = 4) -> np.ndarray:
-    """(n^3, 3) grid over the box the markers sweep in the twin's window (the calibration reference)."""
-    t = np.concatenate([f["t_s"].to_numpy(float) for f in twin.frames.values()])
-    P = twin.marker_positions(t).reshape(-1, 3)
-    P = P[np.isfinite(P).all(axis=1)]
-    lo, hi = P.min(axis=0) - 0.1, P.max(axis=0) + 0.1
-    axes = [np.linspace(a, b, n) for a, b in zip(lo, hi)]
-    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)

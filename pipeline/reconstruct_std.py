@@ -9,8 +9,9 @@ so Cov_calib(q) = sum over cameras c of G_c C_c G_c', where C_c = J_c Sigma_c J_
 pixel covariance of camera c's markers from its calibration parameters' covariance Sigma_c
 (J_c (m_c, 15) from cv2.projectPoints: rvec, tvec, fx fy, cx cy, k1 k2 p1 p2 k3).
 
-Sigma_c: the intrinsics' std from the calibration's quality report (``extra["quality"]["std"]``,
-defaults 0.1 % focal, 0.5 px centre, distortion 0); the pose from the world-board image
+Sigma_c: the intrinsics' full covariance from the calibration's quality report
+(``extra["quality"]["cov"]``, the k1-k2-k3 and fx-fy correlations kept; an older report's
+focal and centre std alone; defaults 0.1 % focal, 0.5 px centre, distortion 0); the pose from the world-board image
 when the session describes it: solvePnP's covariance sigma_b^2 (J_b' J_b)^-1 of the board's
 corner pixels (sigma_b from the report's extrinsics RMS, at least BOARD_SIGMA_FLOOR_PX),
 and the pose's correlation with the intrinsics (the pose absorbs an intrinsics error so that
@@ -20,6 +21,7 @@ the board stays reprojected, which pins the pixels near it). Without a board: 0.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 
 import cv2
@@ -48,13 +50,23 @@ def _projection_jacobian(cal: CameraCalibration, points_W: np.ndarray) -> np.nda
 
 
 def _intrinsics_cov(cal: CameraCalibration) -> np.ndarray:
-    """Diagonal covariance (9, 9) of fx fy cx cy k1 k2 p1 p2 k3 from the quality report, else defaults."""
-    std = (cal.extra.get("quality") or {}).get("std") or {}
+    """Covariance (9, 9) of fx fy cx cy k1 k2 p1 p2 k3: the quality report's full covariance, else defaults.
+
+    Only the full matrix describes the distortion: k1, k2, k3 are correlated at about -0.95,
+    so their marginal std drawn independently would misproject by many times the calibration's
+    RMS. Without it (older files) the report's focal and centre std are used alone, else the
+    defaults, and the distortion is taken as known.
+    """
+    quality = cal.extra.get("quality") or {}
+    cov = quality.get("cov")
+    if cov is not None and np.shape(cov) == (9, 9) and np.all(np.isfinite(cov)):
+        return np.asarray(cov, float)
+    std = quality.get("std") or {}
     f = np.asarray(cal.K, float)[[0, 1], [0, 1]]
-    default = [DEFAULT_FOCAL_REL * f[0], DEFAULT_FOCAL_REL * f[1], DEFAULT_CENTRE_PX, DEFAULT_CENTRE_PX, 0, 0, 0, 0, 0]
+    default = [DEFAULT_FOCAL_REL * f[0], DEFAULT_FOCAL_REL * f[1], DEFAULT_CENTRE_PX, DEFAULT_CENTRE_PX]
     s = [float(std[k]) if std.get(k) is not None and np.isfinite(std[k]) else d
          for k, d in zip(INTRINSIC_NAMES, default)]
-    return np.diag(np.square(s))
+    return np.diag(np.r_[np.square(s), np.zeros(5)])
 
 
 def parameter_cov(cal: CameraCalibration, board_W: np.ndarray | None) -> np.ndarray:
@@ -62,24 +74,44 @@ def parameter_cov(cal: CameraCalibration, board_W: np.ndarray | None) -> np.ndar
 
     board_W (B, 3): world corners of the board image that fixed the pose, or None.
     With a board: d pose = -M (J_bk d k + e), M = (J_bp' J_bp)^-1 J_bp', e ~ N(0, sigma_b^2 I).
+    A calibration stating rms_px = 0 and no parameter std is exact (synthetic): zero.
+    The one calibration covariance of the pipeline: the per-frame std here and the error
+    budget's Monte Carlo (perturbed_calibration) both use it.
     """
+    quality = cal.extra.get("quality") or {}
+    if cal.rms_px == 0 and not quality.get("std") and quality.get("cov") is None:
+        return np.zeros((15, 15))
     Sk = _intrinsics_cov(cal)
+    S = np.zeros((15, 15))
+    S[6:, 6:] = Sk
     if board_W is None:
-        return np.diag(np.r_[np.full(3, DEFAULT_POSE_STD[0] ** 2), np.full(3, DEFAULT_POSE_STD[1] ** 2), np.diag(Sk)])
+        S[:6, :6] = np.diag(np.r_[np.full(3, DEFAULT_POSE_STD[0] ** 2), np.full(3, DEFAULT_POSE_STD[1] ** 2)])
+        return S
     J = _projection_jacobian(cal, board_W)
     Jp, Jk = J[:, :6], J[:, 6:15]
     info_inv = np.linalg.inv(Jp.T @ Jp)
     M = info_inv @ Jp.T  # (6, 2B)
-    rms = (cal.extra.get("quality") or {}).get("extrinsics_rms_px")
+    rms = quality.get("extrinsics_rms_px")
     dof = max(J.shape[0] - 6, 1)
     sigma_b = max(float(rms) * np.sqrt(J.shape[0] / 2 / dof) if rms is not None else 0.0, BOARD_SIGMA_FLOOR_PX)
     T = -M @ Jk  # d pose / d k through the board fit (6, 9)
-    S = np.zeros((15, 15))
     S[:6, :6] = T @ Sk @ T.T + sigma_b**2 * info_inv
     S[:6, 6:] = T @ Sk
     S[6:, :6] = S[:6, 6:].T
-    S[6:, 6:] = Sk
     return S
+
+
+def perturbed_calibration(cal: CameraCalibration, rng: np.random.Generator,
+                          board_W: np.ndarray | None) -> CameraCalibration:
+    """One draw of the calibration from N(cal, parameter_cov(cal, board_W)): pose, K and distortion together."""
+    d = rng.multivariate_normal(np.zeros(15), parameter_cov(cal, board_W), method="eigh")
+    K = np.array(cal.K, float)
+    K[[0, 1, 0, 1], [0, 1, 2, 2]] += d[6:10]
+    dist = np.asarray(cal.dist, float).ravel()
+    dist = np.r_[dist, np.zeros(max(0, 5 - dist.size))]
+    dist[:5] += d[10:15]
+    return dataclasses.replace(cal, rvec=np.asarray(cal.rvec, float).ravel() + d[:3],
+                               tvec=np.asarray(cal.tvec, float).ravel() + d[3:6], K=K, dist=dist)
 
 
 def board_corners(session: Session, camera: str) -> np.ndarray | None:

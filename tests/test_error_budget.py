@@ -7,7 +7,6 @@ sees the results folder (tracks, angles, calibration), as in a real run.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import shutil
 
@@ -17,10 +16,11 @@ import pytest
 
 from fake_results import DT, cameras, write_session
 from pipeline.error_budget import estimate_error_budget
-from pipeline.error_budget_twin import Twin, exact_tracks, perturbed_calibration, render_twin
+from pipeline.error_budget_twin import Twin, exact_tracks, render_twin
 from pipeline.io_utils import write_csv_atomic, write_json_atomic
 from pipeline.platform_log import read_platform_log
 from pipeline.reconstruct import reconstruct
+from pipeline.reconstruct_std import parameter_cov, perturbed_calibration
 from pipeline.report.artifacts import platform_motion
 from pipeline.session import ANGLES, load_session
 from pipeline.synth.render import Imaging
@@ -107,20 +107,19 @@ def test_exact_tracks_toggle_each_effect(synthetic_run):
     assert np.std(noisy["u_px"] - base["u_px"]) == pytest.approx(0.3, rel=0.15)
 
 
-def test_calibration_draws_follow_the_stated_std_and_the_pose_compensates():
+def test_calibration_draws_follow_the_calibration_covariance():
+    """The Monte Carlo draws from parameter_cov, the per-frame std's covariance; an exact calibration stays put."""
     cal = cameras(rms_px=0.4)[0]
-    cal.extra = {"quality": {"std": {"fx": 2.0, "fy": 2.0, "cx": 1.0, "cy": 1.0}, "extrinsics_rms_px": 0.0}}
-    grid = np.stack(np.meshgrid(*[np.linspace(-0.3, 0.3, 3)] * 3, indexing="ij"), -1).reshape(-1, 3)
-    ref = grid + np.array([1.18, 0.0, 1.5])
+    cov = np.diag([2.0, 2.0, 1.0, 1.0, 1e-3, 0, 0, 0, 0]) ** 2
+    cov[0, 1] = cov[1, 0] = 0.9 * 4.0  # fx-fy correlated, as a board calibration makes them
+    cal.extra = {"quality": {"std": {"fx": 2.0, "fy": 2.0, "cx": 1.0, "cy": 1.0}, "cov": cov.tolist()}}
     rng = np.random.default_rng(1)
-    draws = [perturbed_calibration(cal, rng, ref) for _ in range(200)]
-    assert np.std([d.K[0, 0] - cal.K[0, 0] for d in draws]) == pytest.approx(2.0, rel=0.15)
-    assert all(np.array_equal(d.dist, cal.dist) for d in draws)
-    # with no pose noise, the re-solved pose keeps the reference points where they were,
-    # far better than the raw 1 px shift of cx alone
-    worst = max(np.abs(d.project(ref) - cal.project(ref)).max() for d in draws)
-    assert worst < 0.5
-    noisy = [perturbed_calibration(dataclasses.replace(cal, extra={"quality": {"extrinsics_rms_px": 0.4}}),
-                                   rng, ref) for _ in range(200)]
-    spread = np.std([np.linalg.norm(d.rvec - cal.rvec) for d in noisy])
-    assert 0 < spread < 3 * 0.4 / cal.K[0, 0]
+    draws = [perturbed_calibration(cal, rng, None) for _ in range(400)]
+    d = np.array([[x.K[0, 0] - cal.K[0, 0], x.K[1, 1] - cal.K[1, 1], x.dist[0] - cal.dist[0]] for x in draws])
+    assert np.std(d[:, 0]) == pytest.approx(2.0, rel=0.15)
+    assert np.corrcoef(d[:, 0], d[:, 1])[0, 1] == pytest.approx(0.9, abs=0.05)
+    assert np.std(d[:, 2]) == pytest.approx(1e-3, rel=0.15)
+    spread = np.std([x.rvec - cal.rvec for x in draws], axis=0)
+    np.testing.assert_allclose(spread, np.sqrt(np.diag(parameter_cov(cal, None))[:3]), rtol=0.15)
+    exact = cameras(rms_px=0.0)[1]
+    assert all(np.array_equal(perturbed_calibration(exact, rng, None).K, exact.K) for _ in range(3))

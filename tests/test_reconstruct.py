@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 
 import numpy as np
 import pandas as pd
@@ -10,7 +9,7 @@ import pytest
 
 from pipeline.platform_log import read_platform_log
 from pipeline.reconstruct import COLUMNS, reconstruct
-from pipeline.reconstruct_std import parameter_cov
+from pipeline.reconstruct_std import perturbed_calibration
 from reconstruct_fixtures import (FRONT, HOOK_REST, LEVEL, OBLIQUE, SIDE, SynthConfig, angle_errors, look_at_camera, make_session,
                                   platform_log_frame, suspension_truth, synth_tracks)
 
@@ -187,13 +186,7 @@ def test_calibration_std_covers_calibration_errors(tmp_path):
     rng = np.random.default_rng(4)
     offsets, std_calib = [], []
     for _ in range(6):
-        drawn = {}
-        for name, cal in cals.items():
-            d = rng.multivariate_normal(np.zeros(15), parameter_cov(cal, None))
-            K = cal.K.copy()
-            K[[0, 1, 0, 1], [0, 1, 2, 2]] += d[6:10]
-            drawn[name] = dataclasses.replace(cal, rvec=cal.rvec + d[:3], tvec=cal.tvec + d[3:6], K=K,
-                                              dist=cal.dist + d[[10, 11, 12, 13, 14]])
+        drawn = {name: perturbed_calibration(cal, rng, None) for name, cal in cals.items()}
         rec = reconstruct(session, tracks, drawn)
         offsets.append(np.mean(angle_errors(rec.angles, truth), axis=0))
         std_calib.append(rec.angles[[c for c in COLUMNS if c.endswith("_std_calib_deg")]].median().to_numpy())
