@@ -19,6 +19,7 @@ import numpy as np
 from calibration.boards import board_points, detect_board
 from pipeline.errors import DataError
 from pipeline.session import Board
+from pipeline.progress import progress
 
 log = logging.getLogger(__name__)
 
@@ -80,7 +81,8 @@ def detect_views(paths: list[Path], board: Board) -> tuple[list[View], list[dict
     size (width, height); an image of another size is rejected.
     """
     with ThreadPoolExecutor(max_workers=2) as pool:
-        results = list(pool.map(lambda p: _read_and_detect(p, board), paths))
+        results = list(progress(pool.map(lambda p: _read_and_detect(p, board), paths), desc="board images",
+                                total=len(paths), unit="image"))
     sizes = [r[0] for r in results if r[0] is not None]
     size = max(set(sizes), key=sizes.count) if sizes else (0, 0)
     views, rejected = [], []

@@ -25,6 +25,7 @@ from pipeline.synth.rig import Trajectory, exposure_times, rig_states
 from pipeline.synth.twin import render_twin_frames
 from pipeline.synth.scenario import VIDEO_FORMATS
 from pipeline.synth.writer import FrameSink, write_timestamps
+from pipeline.progress import progress
 
 log = logging.getLogger(__name__)
 
@@ -76,8 +77,9 @@ def render_twin(twin: Twin, out_dir: Path, imaging: Imaging, seed: int, *, blur:
         source = Path(out_dir) / (cam.name if fmt == "png" else f"{cam.name}.{fmt}")
         Path(out_dir).mkdir(parents=True, exist_ok=True)
         sink = FrameSink(source, fmt, 1.0 / twin.session.frame_interval_s, cal.image_size, twin.gray[cam.name])
-        for _, k, img in render_twin_frames(one, {cam.name: cal}, t, twin.trajectory(t), twin.motion, imaging,
-                                            seed + 101 * i, gray=(cam.name,) if twin.gray[cam.name] else ()):
+        frames_out = render_twin_frames(one, {cam.name: cal}, t, twin.trajectory(t), twin.motion, imaging,
+                                        seed + 101 * i, gray=(cam.name,) if twin.gray[cam.name] else ())
+        for _, k, img in progress(frames_out, desc=f"twin {cam.name}", total=len(t), unit="frame"):
             sink.write(int(counters[k]), img)
         sink.close()
         stamps = Path(out_dir) / f"{cam.name}_timestamps.csv"

@@ -28,6 +28,7 @@ from pipeline.fit_motion import excitation_motion
 from pipeline.model import params_from_session, simulate, sinusoidal_motion, still_motion
 from pipeline.platform_log import PlatformLog, check_coverage
 from pipeline.session import ANGLES
+from pipeline.progress import progress
 
 log = logging.getLogger(__name__)
 
@@ -163,6 +164,19 @@ def _solve(problem: _Problem):
 
     Returns the problem, the final least_squares result and the evaluation counts of both passes.
     """
+    with progress(desc="fit", unit="iteration") as bar:
+        return _solve_passes(problem, bar)
+
+
+def _counted(jacobian, bar):
+    """The Jacobian, ticking the progress bar once per optimizer iteration."""
+    def jac(x):
+        bar.update()
+        return jacobian(x)
+    return jac
+
+
+def _solve_passes(problem: _Problem, bar):
     x = np.array([p.value for p in problem.free])
     bounds = (np.array([p.lower for p in problem.free]), np.array([p.upper for p in problem.free]))
     d = problem.data
@@ -171,11 +185,12 @@ def _solve(problem: _Problem):
         short = d.t <= d.t[0] + COARSE_WINDOW_S
         coarse = _Problem(problem.params, problem.table, problem.motion, _Data(d.t[short], d.y[short], d.w[short]),
                           problem.clock, problem.pool)
-        first = least_squares(coarse.residuals, x, jac=coarse.jacobian, bounds=bounds, method="trf",
+        first = least_squares(coarse.residuals, x, jac=_counted(coarse.jacobian, bar), bounds=bounds, method="trf",
                               loss="soft_l1", f_scale=F_SCALE, x_scale=problem.x_scale, ftol=COARSE_FTOL)
         x = first.x
         counts = {"nfev": first.nfev, "njev": first.njev or 0, "n_simulations": coarse.n_simulations}
-    res = least_squares(problem.residuals, x, jac=problem.jacobian, bounds=bounds, method="trf", loss="soft_l1",
+    res = least_squares(problem.residuals, x, jac=_counted(problem.jacobian, bar), bounds=bounds, method="trf",
+                        loss="soft_l1",
                         f_scale=F_SCALE, x_scale=problem.x_scale, ftol=FTOL)
     counts = {"nfev": counts["nfev"] + res.nfev, "njev": counts["njev"] + (res.njev or 0),
               "n_simulations": counts["n_simulations"] + problem.n_simulations}

@@ -31,6 +31,7 @@ from pipeline.model.geometry import ship_to_world
 from pipeline.report.artifacts import (Results, angle_matrix, load_results, platform_motion, residuals,
                                        rig_trajectory, simulated_at)
 from pipeline.session import ANGLES, Session
+from pipeline.progress import progress
 
 log = logging.getLogger(__name__)
 
@@ -147,7 +148,7 @@ def _log_world(rec, session: Session, res: Results) -> None:
     deck_S = _deck_outline(session)
     hook = session.marker("hook")
     payload = session.marker("payload")
-    for k in range(t.size):
+    for k in progress(range(t.size), desc="recording 3D", unit="frame"):
         rec.set_time("time", duration=float(t[k]))
         rec.set_time("frame", sequence=int(round(t[k] / session.frame_interval_s)))
         R_args = (roll[k], pitch[k], yaw[k], trans[k])
@@ -232,7 +233,7 @@ def _log_camera(rec, session: Session, res: Results, src, stride: int, max_width
     projected = _overlay_points(session, res, src.index["t_s"].to_numpy(float)) if cal is not None else {}
     tracks = _tracks_by_frame(res.tracks, cam)
     labels = np.array(["A", "hook", "payload"])
-    for i, f in enumerate(src):
+    for i, f in enumerate(progress(src, desc=f"recording {cam}", total=len(src), unit="frame")):
         if i % stride or f.image is None:
             continue
         rec.set_time("time", duration=float(f.t_s))
