@@ -16,6 +16,7 @@ import pytest
 
 from calibration import calibrate_camera
 from calibration.io import load_calibration
+from pipeline.errors import DataError
 from pipeline.reconstruct import reconstruct
 from pipeline.session import ANGLES, load_session
 from pipeline.synth import synthesize
@@ -92,7 +93,8 @@ def test_one_grey_camera_round_trip(grey):
     _check(session, reconstruct(session, tracks, cals, calibration_std=False), 0.3)  # exact calibrations
 
 
-@pytest.mark.xfail(strict=True, reason="calibrate_camera's world extrinsics are off by pixels (see the report)")
+@pytest.mark.xfail(strict=True, raises=DataError,
+                   reason="at 320x240 the world board is too small to be found in cam1's extrinsics image")
 def test_two_colour_cameras_with_estimated_calibration(colour):
     session, tracks, _ = colour
     cals = {c.name: calibrate_camera(session, c) for c in session.cameras}
