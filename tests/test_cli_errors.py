@@ -83,7 +83,7 @@ def _cli(capsys, command: str, session: Path, results: Path, *extra: str) -> tup
     return code, capsys.readouterr().err
 
 
-def _fails(capsys, session: Path, results: Path, command: str, code: int, *needles: str) -> str:
+def assert_fails(capsys, session: Path, results: Path, command: str, code: int, *needles: str) -> str:
     """The command fails with ``code`` and one ERROR line holding every needle; nothing lost."""
     inputs, previous = _digest(session), _digest(results)
     got, err = _cli(capsys, command, session, results)
@@ -108,39 +108,39 @@ def _edit_toml(session: Path, pattern: str, new: str) -> None:
 # --------------------------------------------------------------------------- session.toml
 def test_missing_key(case, capsys):
     _edit_toml(case[0], "main_cable_m", "")
-    _fails(capsys, *case, "track", 3, "session.toml", "'rig.main_cable_m'", "missing required key")
+    assert_fails(capsys, *case, "track", 3, "session.toml", "'rig.main_cable_m'", "missing required key")
 
 
 def test_misspelt_key_suggests_the_right_one(case, capsys):
     _edit_toml(case[0], "main_cable_m", "main_cabel_m = 1.0")
-    err = _fails(capsys, *case, "track", 3, "'rig.main_cable_m'", "found 'main_cabel_m': misspelt?")
+    err = assert_fails(capsys, *case, "track", 3, "'rig.main_cable_m'", "found 'main_cabel_m': misspelt?")
     assert "unknown key 'rig.main_cabel_m' ignored; did you mean 'main_cable_m'?" in err
 
 
 def test_negative_length(case, capsys):
     _edit_toml(case[0], "link_cable_m", "link_cable_m = -0.5")
-    _fails(capsys, *case, "track", 3, "session.toml", "'rig.link_cable_m'", "must be positive")
+    assert_fails(capsys, *case, "track", 3, "session.toml", "'rig.link_cable_m'", "must be positive")
 
 
 def test_nan_value(case, capsys):
     _edit_toml(case[0], "hook_mass_kg", "hook_mass_kg = nan")
-    _fails(capsys, *case, "track", 3, "'rig.hook_mass_kg'", "must be finite")
+    assert_fails(capsys, *case, "track", 3, "'rig.hook_mass_kg'", "must be finite")
 
 
 def test_value_with_units_in_a_string(case, capsys):
     _edit_toml(case[0], "main_cable_m", 'main_cable_m = "100 cm"')
-    _fails(capsys, *case, "track", 3, "'rig.main_cable_m'", "must be a number")
+    assert_fails(capsys, *case, "track", 3, "'rig.main_cable_m'", "must be a number")
 
 
 def test_camera_with_no_calibration(case, capsys):
     _edit_toml(case[0], 'calibration = "calib/cam0.json"', "")
     (case[0] / "calib" / "cam0.json").unlink()
-    _fails(capsys, *case, "track", 3, "camera[0].calibration", "needs a calibration file or intrinsics_images")
+    assert_fails(capsys, *case, "track", 3, "camera[0].calibration", "needs a calibration file or intrinsics_images")
 
 
 def test_calibration_file_named_but_absent(case, capsys):
     (case[0] / "calib" / "cam1.json").unlink()
-    _fails(capsys, *case, "track", 4, "cam1.json")
+    assert_fails(capsys, *case, "track", 4, "cam1.json")
 
 
 def test_board_images_without_a_board(case, capsys):
@@ -150,7 +150,7 @@ def test_board_images_without_a_board(case, capsys):
         cv2.imwrite(str(boards / f"img_{i}.png"), np.full((240, 320), 128 + 20 * i, np.uint8))
     _edit_toml(case[0], 'calibration = "calib/cam0.json"', 'intrinsics_images = "calib/boards/"')
     (case[0] / "calib" / "cam0.json").unlink()
-    err = _fails(capsys, *case, "track", 4, "camera 'cam0'", "usable board images", "calib/boards")
+    err = assert_fails(capsys, *case, "track", 4, "camera 'cam0'", "usable board images", "calib/boards")
     assert "img_0.png: rejected for intrinsics: board not found" in err
 
 
@@ -201,14 +201,14 @@ def test_garbled_rows_in_platform_log_are_dropped(case, capsys):
 
 def test_unusable_platform_log(case, capsys):
     (case[0] / "platform.csv").write_bytes(os.urandom(300).replace(b"\n", b" "))
-    _fails(capsys, *case, "align", 4, "platform.csv")
+    assert_fails(capsys, *case, "align", 4, "platform.csv")
 
 
 def test_platform_log_that_does_not_cover_the_video(case, capsys):
     log = case[0] / "platform.csv"
     lines = log.read_text().splitlines()
     log.write_text("\n".join(lines[:31]) + "\n")  # 0 to 0.29 s; the frames span 0 to 0.96 s
-    _fails(capsys, *case, "align", 4, "platform.csv", "does not cover camera time")
+    assert_fails(capsys, *case, "align", 4, "platform.csv", "does not cover camera time")
 
 
 # ------------------------------------------------------------------- interrupted and resumed
@@ -224,7 +224,7 @@ def test_interrupted_run_keeps_results_and_resumes(case, capsys, monkeypatch):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(pipeline.track, "track_session", interrupted)
-    err = _fails(capsys, session, results, "align", 130, "interrupted")
+    err = assert_fails(capsys, session, results, "align", 130, "interrupted")
     monkeypatch.setattr(pipeline.track, "track_session", real_track)
     code, err = _cli(capsys, "align", session, results)
     assert code == 0, err

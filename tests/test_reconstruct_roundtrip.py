@@ -75,7 +75,7 @@ def _scores(session, rec):
         np.isfinite(err).all(axis=1).mean()
 
 
-def _check(session, rec, max_rmse):
+def assert_reconstruction_ok(session, rec, max_rmse):
     rmse, ratio, inside, estimated = _scores(session, rec)
     assert estimated >= 0.99
     assert np.all(rmse <= max_rmse), rmse
@@ -85,12 +85,12 @@ def _check(session, rec, max_rmse):
 
 def test_two_colour_cameras_round_trip(colour):
     session, tracks, cals = colour
-    _check(session, reconstruct(session, tracks, cals, calibration_std=False), 0.1)  # exact calibrations
+    assert_reconstruction_ok(session, reconstruct(session, tracks, cals, calibration_std=False), 0.1)  # exact calibrations
 
 
 def test_one_grey_camera_round_trip(grey):
     session, tracks, cals = grey
-    _check(session, reconstruct(session, tracks, cals, calibration_std=False), 0.3)  # exact calibrations
+    assert_reconstruction_ok(session, reconstruct(session, tracks, cals, calibration_std=False), 0.3)  # exact calibrations
 
 
 @pytest.mark.xfail(strict=True, raises=DataError,
@@ -98,4 +98,4 @@ def test_one_grey_camera_round_trip(grey):
 def test_two_colour_cameras_with_estimated_calibration(colour):
     session, tracks, _ = colour
     cals = {c.name: calibrate_camera(session, c) for c in session.cameras}
-    _check(session, reconstruct(session, tracks, cals), 0.1)
+    assert_reconstruction_ok(session, reconstruct(session, tracks, cals), 0.1)
