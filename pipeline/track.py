@@ -23,14 +23,14 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 import pandas as pd
-from tqdm import tqdm
 
 from calibration.io import CameraCalibration
 from pipeline.errors import DataError
 from pipeline.frames import Frame, open_frames
+from pipeline.progress import progress
 from pipeline.session import Session
-from pipeline.track_centre import edge_signal_bright, silhouette_centre
-from pipeline.track_detect import Blob, bright_score, color_reference, color_score, crop, find_blobs
+from pipeline.track_centre import contrast_centroid, edge_signal_bright, silhouette_centre
+from pipeline.track_detect import Blob, bright_score, color_reference, color_score, crop, find_blobs, full_scale
 from pipeline.track_identify import (MarkerPrior, assign, blob_problem, blob_quality, cable_limits,
                                      cable_violations, marker_priors)
 
@@ -38,6 +38,7 @@ log = logging.getLogger(__name__)
 
 COLUMNS = ["frame", "t_s", "camera", "marker", "u_px", "v_px", "quality", "status"]
 LOST_FRAMES = 5
+MIN_GREY_CONTRAST = 0.04  # of full scale: a small colour blob's grey contrast for its grey centroid
 COARSE_PX = 160_000  # boxes with more pixels are searched downsampled first
 
 
@@ -177,7 +178,10 @@ class CameraTracker:
         guide = self._cached_score(self.priors[name].group, x0, y0, roi.shape[:2])
         if guide is None:
             guide = self.scorers[name](roi)
-        fit = silhouette_centre(edge_signal_bright(roi), (blob.u - x0, blob.v - y0), blob.radius, guide, passes=1)
+        grey = edge_signal_bright(roi)
+        fit = silhouette_centre(grey, (blob.u - x0, blob.v - y0), blob.radius, guide, passes=1)
+        if fit is None:
+            fit = contrast_centroid(grey, (blob.u - x0, blob.v - y0), blob.radius, MIN_GREY_CONTRAST * full_scale(roi))
         return (blob.u, blob.v) if fit is None else (float(fit[0] + x0), float(fit[1] + y0))
 
     def _cached_score(self, group: tuple, x0: int, y0: int, shape: tuple[int, int]) -> np.ndarray | None:
@@ -211,8 +215,7 @@ def track_camera(session: Session, camera, cal: CameraCalibration, position: int
     source = open_frames(camera, session.frame_interval_s, image_size=cal.image_size)
     tracker = CameraTracker(session, cal, silhouette=source.chroma_subsampled)
     rows = []
-    for frame in tqdm(source, desc=f"track {camera.name}", total=len(source), unit="frame", leave=False,
-                      position=position):
+    for frame in progress(source, desc=f"track {camera.name}", total=len(source), unit="frame", position=position):
         rows.extend(tracker.process(frame))
     return pd.DataFrame(rows, columns=COLUMNS)
 

@@ -46,6 +46,9 @@ TRIM = 0.6
 REJECT_MIN_PX = 0.35
 PASSES = 2
 CONVERGED_PX = 0.05
+CONTRAST_RIM_PX = 0.5  # a small blob's grey centroid weighs pixels this far beyond its radius
+CONTRAST_RING_PX = (2.5, 4.5)  # its background: a ring this far outside the radius
+CONTRAST_PASSES = 2
 MAX_SHIFT = 0.5  # of the radius: a fit farther from the rough centre is refused
 _ANGLES = np.linspace(0.0, 2 * np.pi, RAYS, endpoint=False)
 _DIRS = np.stack([np.cos(_ANGLES), np.sin(_ANGLES)], axis=1).astype(np.float32)  # (RAYS, 2)
@@ -183,3 +186,34 @@ def silhouette_centre(signal: np.ndarray, centre: tuple[float, float], radius: f
         if moved < CONVERGED_PX:
             break
     return best
+
+
+def contrast_centroid(grey: np.ndarray, centre: tuple[float, float], radius: float,
+                      min_contrast: float) -> np.ndarray | None:
+    """Centre (2,) (x, y, ROI pixels) of a small blob from its full-resolution grey contrast, or None.
+
+    grey (h, w) float32: the grey level; centre (x, y) and radius (px): the colour blob's.
+    For a blob too small for an edge fit in chroma-subsampled video: its colour score comes
+    from chroma planes stored at half resolution and, in motion-compensated video, displaced
+    along the motion (a lead of 5-9 ms on the mp4v sea5 sample's pivot, docs/tracking.md),
+    while the grey level is at full resolution. Weights are the grey level's departure from
+    the background (the median of a ring CONTRAST_RING_PX outside the blob) in the blob's
+    polarity, within radius + CONTRAST_RIM_PX of the centre, which is re-centred
+    CONTRAST_PASSES times (the colour blob's centre may be off by the chroma's displacement).
+    None when the blob is not at least ``min_contrast`` (grey levels) off its background.
+    """
+    h, w = grey.shape
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    c = np.asarray(centre, float)
+    for _ in range(CONTRAST_PASSES):
+        d = np.hypot(xs - c[0], ys - c[1])
+        ring = (d > radius + CONTRAST_RING_PX[0]) & (d <= radius + CONTRAST_RING_PX[1])
+        if ring.sum() < 8:
+            return None
+        contrast = grey - np.float32(np.median(grey[ring]))
+        inner = float(np.mean(contrast[d <= max(radius - 0.5, 0.75)]))
+        if abs(inner) < min_contrast:
+            return None
+        weights = np.clip(np.sign(inner) * contrast, 0.0, None) * (d <= radius + CONTRAST_RIM_PX)
+        c = np.array([(weights * xs).sum(), (weights * ys).sum()]) / weights.sum()
+    return c

@@ -12,8 +12,8 @@ import synthetic_scenes as ss
 from pipeline.frames import Frame
 from pipeline.session import load_session
 from pipeline.track import CameraTracker, track_session
-from pipeline.track_centre import edge_signal_bright, fit_circle, silhouette_centre
-from pipeline.track_detect import bright_score, find_blobs
+from pipeline.track_centre import contrast_centroid, edge_signal_bright, fit_circle, silhouette_centre
+from pipeline.track_detect import bright_score, color_reference, color_score, find_blobs
 
 RED = (40, 40, 200)
 WHITE = (250, 250, 250)
@@ -102,3 +102,43 @@ def test_cameras_tracked_concurrently_match_sequential(tmp_path):
     apart = track_session(session, cals, concurrent=False)
     assert set(together.camera) == {"cam0", "cam1"} and (together.status == "ok").all()
     pd.testing.assert_frame_equal(together, apart)
+
+
+def _disc(shape, centre, radius, ss_n=8) -> np.ndarray:
+    """Coverage (h, w) in [0, 1] of a disc, supersampled ss_n x ss_n per pixel."""
+    h, w = shape
+    o = (np.arange(ss_n) + 0.5) / ss_n - 0.5
+    ys = (np.arange(h)[:, None, None, None] + o[None, None, :, None])
+    xs = (np.arange(w)[None, :, None, None] + o[None, None, None, :])
+    return ((xs - centre[0]) ** 2 + (ys - centre[1]) ** 2 <= radius ** 2).mean(axis=(2, 3))
+
+
+def test_small_colour_marker_centred_by_grey_level_when_chroma_is_displaced():
+    """Lossy video stores chroma at half resolution and moves it with the motion vectors: a
+    small marker's colour lags or leads its grey image (the sea5 sample's pivot by 5-9 ms).
+    The grey-contrast centroid follows the full-resolution grey level, not the chroma."""
+    rng = np.random.default_rng(4)
+    shape, true, r = (31, 31), (15.3, 14.6), 3.2
+    bgr, background = np.array([40.0, 200.0, 220.0]), np.array([110.0, 105.0, 100.0])
+    ycc = lambda c: cv2.cvtColor(np.float32(c).reshape(1, 1, 3) / 255, cv2.COLOR_BGR2YCrCb).ravel()  # noqa: E731
+    m, b = ycc(bgr), ycc(background)
+    luma, chroma = _disc(shape, true, r), _disc(shape, (true[0] + 0.9, true[1] - 0.4), r)  # chroma displaced
+    img = np.empty(shape + (3,), np.float32)
+    img[..., 0] = b[0] + (m[0] - b[0]) * luma
+    for k in (1, 2):
+        img[..., k] = b[k] + (m[k] - b[k]) * chroma
+    img = cv2.cvtColor(img, cv2.COLOR_YCrCb2BGR) * 255 + rng.normal(0, 1.0, shape + (3,))
+    img = np.clip(img, 0, 255).astype(np.uint8)
+    direction, rel = color_reference(bgr)
+    score = color_score(img, direction, rel)
+    blob = find_blobs(score)[0]
+    assert np.hypot(blob.u - true[0], blob.v - true[1]) > 0.5, "the colour centroid follows the chroma"
+    centre = contrast_centroid(edge_signal_bright(img), (blob.u, blob.v), blob.radius, 0.04 * 255)
+    assert np.hypot(centre[0] - true[0], centre[1] - true[1]) < 0.1
+
+
+def test_grey_contrast_centroid_refuses_a_marker_as_grey_as_its_background():
+    shape = (25, 25)
+    disc = _disc(shape, (12.0, 12.0), 3.0)
+    grey = np.full(shape, 100.0, np.float32) + np.float32(2.0) * disc  # 2 grey levels of contrast
+    assert contrast_centroid(grey, (12.0, 12.0), 3.0, 0.04 * 255) is None
