@@ -5,9 +5,9 @@
 the logged pose; projected through each camera's calibration they predict pixel
 trajectories that the tracked ones must match. A masked normalised cross-correlation over
 the offset search window (sub-sample by a parabola through its peak) gives the coarse
-offset; robust least squares on the pixel residuals then refines offset, drift and one
-constant pixel bias per (camera, marker) track (it absorbs small calibration and
-sphere-centroid biases, which carry no timing information). See docs/alignment.md.
+offset; robust least squares on the pixel residuals then refines offset, drift and, per (camera, marker) track, a constant pixel bias and a
+linear gain on the predicted motion (they absorb small calibration and sphere-centroid
+errors, which carry no timing information). See docs/alignment.md.
 """
 
 from __future__ import annotations
@@ -229,12 +229,19 @@ def _sidelobe_ratio(r: np.ndarray, peak: int) -> float:
 
 
 class _PixelModel:
-    """Stacked residuals of all tracks for x = (a, drift_ppm, bias_u0, bias_v0, bias_u1, ...).
+    """Stacked residuals of all tracks for x = (a, drift_ppm, then per track b_u, b_v, e_uu, e_uv, e_vu, e_vv).
 
     a is the platform time at the camera time t_mid (centred so that a and the drift are
-    nearly uncorrelated); residuals (2N,) are predicted + bias - tracked pixels, u and v
-    interleaved per sample.
+    nearly uncorrelated). Per track, the prediction p is corrected by a bias b and a linear
+    gain E on its displacement from the track's mean pixel c: p + b + E (p - c). A calibration
+    error maps the marker's small motion to a slightly scaled, rotated or sheared one, a
+    first-order affine error that carries no timing information but, left in the residuals,
+    leaks into the drift (sea5 sample: -47 ppm with the board calibrations, -6 ppm with the
+    true ones; docs/alignment.md). Residuals (2N,) are corrected prediction - tracked pixels,
+    u and v interleaved per sample.
     """
+
+    PER_TRACK = 6
 
     def __init__(self, tracks: list[_Track], platform_log: PlatformLog):
         self.tracks, self.log = tracks, platform_log
@@ -242,40 +249,58 @@ class _PixelModel:
         self.slices = np.cumsum([0] + [tr.t.size for tr in tracks])
         self.uv = np.concatenate([tr.uv for tr in tracks])  # (N, 2)
         self.dt = np.concatenate([tr.t for tr in tracks]) - self.t_mid  # (N,)
+        self.centre = self._per_sample(np.array([tr.uv.mean(axis=0) for tr in tracks]))  # (N, 2)
+
+    def _per_sample(self, per_track: np.ndarray) -> np.ndarray:
+        """(K, ...) per-track values -> (N, ...) per sample."""
+        return np.repeat(per_track, np.diff(self.slices), axis=0)
 
     def platform_times(self, x) -> np.ndarray:
         return x[0] + (1.0 + x[1] * 1e-6) * self.dt
 
     def predict(self, tp: np.ndarray) -> np.ndarray:
-        """Predicted pixels (N, 2), without the biases."""
+        """Predicted pixels (N, 2), uncorrected."""
         return np.concatenate([tr.predict(self.log, tp[a:b]) for tr, a, b in
                                zip(self.tracks, self.slices[:-1], self.slices[1:])])
 
-    def biases(self, x) -> np.ndarray:
-        return np.repeat(np.asarray(x[2:]).reshape(-1, 2), np.diff(self.slices), axis=0)
+    def _track_terms(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """Biases (N, 2) and gains (N, 2, 2) per sample."""
+        per = np.asarray(x[2:]).reshape(-1, self.PER_TRACK)
+        return self._per_sample(per[:, :2]), self._per_sample(per[:, 2:].reshape(-1, 2, 2))
 
     def residuals(self, x) -> np.ndarray:
-        return (self.predict(self.platform_times(x)) + self.biases(x) - self.uv).ravel()
+        p = self.predict(self.platform_times(x))
+        b, E = self._track_terms(x)
+        return (p + b + np.einsum("nij,nj->ni", E, p - self.centre) - self.uv).ravel()
 
     def jacobian(self, x) -> np.ndarray:
-        """(2N, 2 + 2K): time columns from d(pixel)/d(platform time), identity blocks for the biases."""
+        """(2N, 2 + 6K): time columns from d(pixel)/d(platform time), then each track's bias and gain columns."""
         tp = self.platform_times(x)
-        rate = ((self.predict(tp + DERIV_H) - self.predict(tp - DERIV_H)) / (2 * DERIV_H)).ravel()
+        p = self.predict(tp)
+        _, E = self._track_terms(x)
+        rate = (self.predict(tp + DERIV_H) - self.predict(tp - DERIV_H)) / (2 * DERIV_H)  # (N, 2)
+        rate = (rate + np.einsum("nij,nj->ni", E, rate)).ravel()
+        d = p - self.centre
         J = np.zeros((rate.size, x.size))
         J[:, 0] = rate
         J[:, 1] = rate * np.repeat(self.dt, 2) * 1e-6
         for k, (a, b) in enumerate(zip(self.slices[:-1], self.slices[1:])):
-            J[2 * a:2 * b:2, 2 + 2 * k] = 1.0
-            J[2 * a + 1:2 * b:2, 3 + 2 * k] = 1.0
+            c = 2 + self.PER_TRACK * k
+            J[2 * a:2 * b:2, c] = 1.0
+            J[2 * a + 1:2 * b:2, c + 1] = 1.0
+            J[2 * a:2 * b:2, c + 2:c + 4] = d[a:b]
+            J[2 * a + 1:2 * b:2, c + 4:c + 6] = d[a:b]
         return J
 
 
 def _refine(tracks: list[_Track], platform_log: PlatformLog, coarse: _Coarse, drift_ppm: float) -> AlignmentResult:
     """Robust least squares on the pixel residuals from the coarse offset (soft_l1, x_scale="jac")."""
     model = _PixelModel(tracks, platform_log)
-    x0 = np.r_[coarse.offset_s + (1 + drift_ppm * 1e-6) * model.t_mid, drift_ppm, np.zeros(2 * len(tracks))]
+    x0 = np.r_[coarse.offset_s + (1 + drift_ppm * 1e-6) * model.t_mid, drift_ppm,
+               np.zeros(model.PER_TRACK * len(tracks))]
     r0 = model.predict(model.platform_times(x0)) - model.uv
-    x0[2:] = -np.concatenate([np.median(r0[a:b], axis=0) for a, b in zip(model.slices[:-1], model.slices[1:])])
+    per_track = x0[2:].reshape(-1, model.PER_TRACK)  # a view: the biases start at minus the median residual
+    per_track[:, :2] = -np.array([np.median(r0[a:b], axis=0) for a, b in zip(model.slices[:-1], model.slices[1:])])
     r0 = model.residuals(x0)
     f_scale = float(max(2.5 * 1.4826 * np.median(np.abs(r0 - np.median(r0))), 0.05))  # px, 2.5 robust sigma
     res = least_squares(model.residuals, x0, jac=model.jacobian, method="trf", loss="soft_l1", f_scale=f_scale,
@@ -294,7 +319,9 @@ def _refine(tracks: list[_Track], platform_log: PlatformLog, coarse: _Coarse, dr
         "n_outliers": int((~inlier).sum()), "correlation_peak": coarse.peak,
         "sidelobe_ratio": coarse.sidelobe_ratio, "motion_px": coarse.motion_px, "explained_r2": r2,
         "tracks": [f"{tr.camera}/{tr.marker}" for tr in tracks], "coarse_offset_s": coarse.offset_s,
-        "bias_px": {f"{tr.camera}/{tr.marker}": res.x[2 + 2 * k:4 + 2 * k].tolist() for k, tr in enumerate(tracks)},
+        "bias_px": {f"{tr.camera}/{tr.marker}": res.x[2 + 6 * k:4 + 6 * k].tolist() for k, tr in enumerate(tracks)},
+        "gain": {f"{tr.camera}/{tr.marker}": res.x[4 + 6 * k:8 + 6 * k].reshape(2, 2).tolist()
+                 for k, tr in enumerate(tracks)},
         "nfev": int(res.nfev),
     }
     return AlignmentResult("auto", float(a - (1.0 + drift * 1e-6) * model.t_mid),
