@@ -79,17 +79,44 @@ class _Data:
 
 
 class _Problem:
-    """Weighted residuals (M,) of the free parameters x (session units), with a parallel Jacobian."""
+    """Weighted residuals (M,) of the free parameters x (session units), with a parallel Jacobian.
 
-    def __init__(self, params, table: list[Parameter], motion, data: _Data, motion_clock, pool):
+    x = (model parameters of ``table`` that are free, then one measurement offset (deg) per
+    angle of ``offset_prior_deg`` > 0). The offsets are the reconstruction's constant
+    calibration error: the measured angle is modelled as simulation + offset, each offset
+    with a Gaussian prior N(0, offset_prior_deg^2) as an extra residual row.
+    """
+
+    def __init__(self, params, table: list[Parameter], motion, data: _Data, motion_clock, pool,
+                 offset_prior_deg: np.ndarray | None = None):
         self.params, self.table, self.motion, self.data, self.pool = params, table, motion, data, pool
         self.clock = motion_clock  # (offset_s, drift_ppm) of a log motion, None otherwise
         self.free = [p for p in table if p.free]
         self.mask = np.isfinite(data.y) & (data.w > 0)
-        self.x_scale = np.array([max(abs(p.value), _typical(p)) for p in self.free])
-        self.steps = FD_REL * self.x_scale
+        prior = np.zeros(4) if offset_prior_deg is None else np.asarray(offset_prior_deg, float)
+        self.prior_deg = prior  # (4,)
+        self.offset_angles = np.nonzero(prior > 0)[0]  # (k,)
+        self.offset_prior = prior[self.offset_angles]
+        self.x_scale = np.r_[[max(abs(p.value), _typical(p)) for p in self.free], self.offset_prior]
+        self.steps = FD_REL * self.x_scale[:len(self.free)]
         self._cache: tuple[np.ndarray, np.ndarray] | None = None
         self.n_simulations = 0  # counted on the calling thread only
+
+    @property
+    def x0(self) -> np.ndarray:
+        return np.r_[[p.value for p in self.free], np.zeros(self.offset_angles.size)]
+
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        k = self.offset_angles.size
+        return (np.r_[[p.lower for p in self.free], np.full(k, -np.inf)],
+                np.r_[[p.upper for p in self.free], np.full(k, np.inf)])
+
+    def offsets(self, x: np.ndarray) -> np.ndarray:
+        """The measurement offsets (4,) deg in x (0 for angles without one)."""
+        out = np.zeros(4)
+        out[self.offset_angles] = x[len(self.free):]
+        return out
 
     def simulate(self, x: np.ndarray) -> np.ndarray:
         """Simulated angles (N, 4) deg; NaN where the integration failed."""
@@ -102,26 +129,45 @@ class _Problem:
             log.debug("fit: trial simulation failed (%s)", exc)
             return np.full(self.data.y.shape, np.nan)
 
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        """The fitted prediction of the measured angles (N, 4) deg: simulation + measurement offsets."""
+        return self.simulate(x) + self.offsets(x)
+
     def residuals(self, x: np.ndarray) -> np.ndarray:
         if self._cache is not None and np.array_equal(self._cache[0], x):
             return self._cache[1]
-        r = self._weighted(self.simulate(x))
+        r = self._weighted(self.simulate(x), x)
         self.n_simulations += 1
         self._cache = (x.copy(), r)
         return r
 
-    def _weighted(self, sim: np.ndarray) -> np.ndarray:
-        r = ((sim - self.data.y) * self.data.w)[self.mask]
-        return np.nan_to_num(r, nan=1e3)
+    def _weighted(self, sim: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """Data rows in time order (angles interleaved), then the offsets' prior rows."""
+        r = ((sim + self.offsets(x) - self.data.y) * self.data.w)[self.mask]
+        return np.r_[np.nan_to_num(r, nan=1e3), x[len(self.free):] / self.offset_prior]
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
-        """(M, n_free) forward differences, stepping inward at an upper bound."""
+        """(M, n_free): forward differences for the model (stepping inward at an upper bound), exact for offsets."""
         f0 = self.residuals(x)
+        n = len(self.free)
         steps = np.array([-h if xi + h > p.upper else h for xi, h, p in zip(x, self.steps, self.free)])
-        trials = [x + np.eye(x.size)[i] * steps[i] for i in range(x.size)]
-        cols = list(self.pool.map(lambda xt: self._weighted(self.simulate(xt)), trials))
+        trials = [x + np.eye(x.size)[i] * steps[i] for i in range(n)]
+        cols = list(self.pool.map(lambda xt: self._weighted(self.simulate(xt), xt), trials))
         self.n_simulations += len(trials)
-        return np.stack([(c - f0) / h for c, h in zip(cols, steps)], axis=1)
+        model = [(c - f0) / h for c, h in zip(cols, steps)]
+        m = int(self.mask.sum())
+        offsets = []
+        for j, (i, prior) in enumerate(zip(self.offset_angles, self.offset_prior)):
+            col = np.zeros(f0.size)
+            col[:m] = np.where(self.mask, self.data.w * (np.arange(4) == i), 0.0)[self.mask]
+            col[m + j] = 1.0 / prior
+            offsets.append(col)
+        return np.stack(model + offsets, axis=1)
+
+    @property
+    def series(self) -> np.ndarray:
+        """The angle (0-3) of each residual row; the prior rows are series 4, 5, ..."""
+        return np.r_[np.nonzero(self.mask)[1], 4 + np.arange(self.offset_angles.size)]
 
 
 def _typical(p: Parameter) -> float:
@@ -143,20 +189,38 @@ def fit_session(session, aligned: pd.DataFrame, platform_log: PlatformLog | None
     if not any(p.free for p in table):
         raise StageError(f"{session.toml_path}: key 'fit.free': no free parameter left to fit")
     with ThreadPoolExecutor(N_THREADS) as pool:
-        problem, res, counts = _solve(_Problem(params, table, motion, data, clock, pool))
+        problem, res, counts = _solve(_Problem(params, table, motion, data, clock, pool, _offset_prior(aligned, data)))
     std, corr, std_summary = _uncertainty(problem, res)
+    n = len(problem.free)
     fitted = [replace(p, value=float(v)) for p, v in zip(problem.free, res.x)]
     table = [next((f for f in fitted if f.name == p.name), p) for p in table]
-    sim = problem.simulate(res.x)
+    sim = problem.predict(res.x)
+    offsets = {ANGLES[i]: {"value": float(v), "std": float(e), "prior_std": float(prior)}
+               for i, v, e, prior in zip(problem.offset_angles, res.x[n:], std[n:], problem.offset_prior)}
     info = {"cost": float(res.cost), **{k: int(v) for k, v in counts.items()}, "status": int(res.status),
             "message": str(res.message), "loss": "soft_l1", "f_scale": F_SCALE, "n_samples": int(problem.mask.sum()),
             "window_s": [float(data.t[0]), float(data.t[-1])], "excitation": source,
             "excitation_smoothing": smoothing, "std_method": "newey-west", "std_detail": std_summary,
-            "alignment_offset_s": None if clock is None else clock[0],
+            "alignment_offset_s": None if clock is None else clock[0], "measurement_offsets": offsets,
             "wall_s": time.perf_counter() - started}
     log.info("fit: %d free parameters, cost %.4g, %d simulations, %.2f s", len(fitted), res.cost,
              info["n_simulations"], info["wall_s"])
-    return _result(table, dict(zip([p.name for p in fitted], std)), corr, data, sim, info)
+    return _result(table, dict(zip([p.name for p in fitted], std[:n])), corr[:n, :n], data, sim, info)
+
+
+def _offset_prior(aligned: pd.DataFrame, data: _Data) -> np.ndarray:
+    """Prior std (4,) deg of each angle's measurement offset: the rms over the window of the
+    reconstruction's calibration std (``<angle>_std_calib_deg``, an angles.csv extension);
+    0 (no offset) for an angle without that column or without measurements."""
+    inside = aligned["t_s"].between(data.t[0], data.t[-1])
+    prior = np.zeros(4)
+    for i, a in enumerate(ANGLES):
+        col = f"{a}_std_calib_deg"
+        if col in aligned and np.isfinite(data.y[:, i]).any():
+            v = aligned.loc[inside, col].to_numpy(float)
+            v = v[np.isfinite(v)]
+            prior[i] = float(np.sqrt(np.mean(v ** 2))) if v.size else 0.0
+    return prior
 
 
 def _solve(problem: _Problem):
@@ -177,14 +241,13 @@ def _counted(jacobian, bar):
 
 
 def _solve_passes(problem: _Problem, bar):
-    x = np.array([p.value for p in problem.free])
-    bounds = (np.array([p.lower for p in problem.free]), np.array([p.upper for p in problem.free]))
+    x, bounds = problem.x0, problem.bounds
     d = problem.data
     counts = {"nfev": 0, "njev": 0, "n_simulations": 0}
     if d.t[-1] - d.t[0] > 2 * COARSE_WINDOW_S:
         short = d.t <= d.t[0] + COARSE_WINDOW_S
         coarse = _Problem(problem.params, problem.table, problem.motion, _Data(d.t[short], d.y[short], d.w[short]),
-                          problem.clock, problem.pool)
+                          problem.clock, problem.pool, problem.prior_deg)
         first = least_squares(coarse.residuals, x, jac=_counted(coarse.jacobian, bar), bounds=bounds, method="trf",
                               loss="soft_l1", f_scale=F_SCALE, x_scale=problem.x_scale, ftol=COARSE_FTOL)
         x = first.x
@@ -257,12 +320,13 @@ def _uncertainty(problem: _Problem, res) -> tuple[np.ndarray, np.ndarray, dict]:
     """
     z = (res.fun / F_SCALE) ** 2
     fun = res.fun * (1.0 + z) ** -0.25
-    series = np.nonzero(problem.mask)[1]  # the angle of each residual row (rows in time order)
+    series = problem.series
     cov, summary = coloured_covariance(res.jac, fun, series, res.jac.shape[0] - res.jac.shape[1])
     std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(std, std)
-    summary["bandwidth_samples"] = {ANGLES[k]: v for k, v in summary["bandwidth_samples"].items()}
+    summary["bandwidth_samples"] = {ANGLES[k]: v for k, v in summary["bandwidth_samples"].items() if k < 4}
+    summary["std_ratio_to_white"] = summary["std_ratio_to_white"][:len(problem.free)]
     return std, np.nan_to_num(corr), summary
 
 

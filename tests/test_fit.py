@@ -100,3 +100,35 @@ def test_unknown_free_parameter_names_the_key(tmp_path):
                                     np.arange(0.0, 1.0, synth.FRAME_S))
     with pytest.raises(SessionError, match=r"session\.toml: key 'fit\.free'.*theta9"):
         fit_session(guess_s, aligned, None, None)
+
+
+def test_fit_estimates_the_reconstructions_constant_calibration_offsets(tmp_path):
+    """A constant error per angle (a calibration's) is estimated as a measurement offset
+    within its prior (the *_std_calib_deg columns), not absorbed by the model's parameters."""
+    truth_s, guess_s = _sessions(tmp_path, '["damping", "k_l", "initial_state"]')
+    truth = params_from_session(truth_s)
+    t = np.arange(0.0, 30.0, synth.FRAME_S)
+    aligned = synth.measured_angles(truth, sinusoidal_motion(truth_s.simulation.excitation), [10] * 4, [0] * 4, t)
+    bias = np.array([0.08, -0.06, 0.05, -0.1])
+    for a, b in zip(ANGLES, bias):
+        aligned[f"{a}_deg"] += b
+        aligned[f"{a}_std_calib_deg"] = 0.1
+    result = fit_session(guess_s, aligned, None, None)
+    out = result.to_json()
+    offsets = out["measurement_offsets"]
+    for a, b in zip(ANGLES, bias):
+        assert offsets[a]["prior_std"] == pytest.approx(0.1)
+        assert abs(offsets[a]["value"] - b) < max(2 * offsets[a]["std"], 0.01), a
+    assert out["parameters"]["rig.damping.theta1_n_m_s"]["value"] == pytest.approx(2.0, rel=0.2)
+    assert all(out["metrics"][a]["rmse_deg"] == pytest.approx(0.05, rel=0.2) for a in ANGLES)  # the noise, not the bias
+    # simulation.csv is the fitted prediction of the measured angles (model + offsets), as the metrics use
+    resid = aligned[[f"{a}_deg" for a in ANGLES]].to_numpy() - result.simulation[[f"{a}_deg" for a in ANGLES]].to_numpy()
+    assert np.abs(resid.mean(axis=0)).max() < 0.01
+
+
+def test_fit_without_calibration_std_has_no_offsets(tmp_path):
+    truth_s, guess_s = _sessions(tmp_path, '["damping", "k_l", "initial_state"]')
+    t = np.arange(0.0, 10.0, synth.FRAME_S)
+    aligned = synth.measured_angles(params_from_session(truth_s), sinusoidal_motion(truth_s.simulation.excitation),
+                                    [10] * 4, [0] * 4, t)
+    assert fit_session(guess_s, aligned, None, None).to_json()["measurement_offsets"] == {}
