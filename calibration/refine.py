@@ -36,6 +36,10 @@ LOSS_SCALE_PX = 2.5  # Cauchy scale: a mis-identified blob's pull fades beyond t
 OUTLIER_PX = 3 * LOSS_SCALE_PX  # the reported RMS leaves out marker errors beyond this (counted apart)
 MIN_EFFECT_PX = 0.3  # a refinement moving no camera's image of the rig by more is within the tracker's
 #                     own sub-pixel biases (free_swing: 0.09 px on the payload): the board poses are kept
+CONSISTENT_FACTOR = 2.0  # board poses whose marker RMS is within this many times the tracking noise are kept:
+#   the refinement cannot tell their pose error from the intrinsics' error and the tracker's
+#   sub-pixel biases, and on six free-swing sessions (benchmarks/bench_honesty.py) its pose
+#   changes of 0.07-0.42 deg made theta1 2-3.6x worse every time it was applied
 MAX_CHANGE = (5.0, 0.3)  # deg, m: a larger change is not trusted; the board calibrations are kept
 MAX_EVALUATIONS = 100  # Gauss-Newton converges in ~10 from the ray-cast start; this bounds a bad case
 
@@ -203,6 +207,10 @@ def _result(prob: Problem, calibrations, x: np.ndarray, before: np.ndarray, cost
     if np.any(rot > MAX_CHANGE[0]) or np.any(shift > MAX_CHANGE[1]):
         status, reason = "rejected", (f"pose change up to {rot.max():.2f} deg / {shift.max():.3f} m exceeds "
                                       f"{MAX_CHANGE[0]} deg / {MAX_CHANGE[1]} m: tracks or rig keys suspect")
+    elif np.all(before <= CONSISTENT_FACTOR * prob.sigma):
+        status, reason = "skipped", ("the board poses already explain the markers: their RMS "
+                                     f"({', '.join(f'{b:.3f}' for b in before)} px) is within {CONSISTENT_FACTOR:g}x "
+                                     "the tracking noise")
     elif np.all(image < MIN_EFFECT_PX):
         status, reason = "skipped", (f"the board poses already agree with the rig: refining would move its "
                                      f"image by at most {image.max():.2f} px (< {MIN_EFFECT_PX} px)")

@@ -88,15 +88,16 @@ def test_two_cameras_recover_the_rig_projections_and_the_angles(two_cameras):
 
 def test_prior_holds_the_gauge_of_true_poses(tmp_path):
     """Rotating every camera about A changes no marker residual; the prior must keep them in place,
-    and a refinement that would barely move the rig's image is not applied."""
+    and board poses whose marker residuals are at the tracking noise are kept as they are."""
     session = make_session(tmp_path)  # calibration files, no board: the default diagonal prior
     true = {"cam0": look_at_camera("cam0", FRONT), "cam1": look_at_camera("cam1", SIDE)}
     tracks, _, _ = synth_tracks(session, true, SHORT)
     result = refine_extrinsics(session, tracks, true)
-    assert result.status == "skipped" and "already agree" in result.reason
+    assert result.status == "skipped" and "already explain the markers" in result.reason
     for name, cal in result.calibrations.items():
         report = cal.extra["refinement"]
         assert report["prior"]["kind"] == "diagonal" and not report["applied"]
+        assert report["rms_before_px"] <= 2.0 * report["pixel_sigma_px"]
         assert report["rotation_change_deg"] < 0.05 and report["centre_change_m"] < 0.005, report
         assert report["image_change_px"] < 0.3
         np.testing.assert_array_equal(cal.tvec, true[name].tvec)
