@@ -36,10 +36,11 @@ log = logging.getLogger(__name__)
 SOURCES = ("pixel_noise", "calibration", "sphere_bias", "motion_blur", "timing_jitter", "dropped_frames")
 TRIM_S = 0.5  # filter start-up and end effects left out of every RMS
 MIN_TWIN_S = 2.0
+MEDIAN_CHI2_1 = 0.4549  # median of a chi-square with one degree of freedom
 
 
 def estimate_error_budget(session: Session, results_dir: Path, *, twin_duration_s: float = 6.0,
-                          calibration_draws: int = 4, seed: int = 0, work_dir: Path | None = None) -> dict:
+                          calibration_draws: int = 8, seed: int = 0, work_dir: Path | None = None) -> dict:
     """The error_budget.json content for the artifacts in results_dir (see module docstring)."""
     res = load_results(Path(results_dir), session)
     twin, window = build_twin(session, res, twin_duration_s)
@@ -68,7 +69,7 @@ def estimate_error_budget(session: Session, results_dir: Path, *, twin_duration_
               for _ in range(calibration_draws)]
     sources = {
         "pixel_noise": excess(e_noise, e0),
-        "calibration": excess({a: float(np.sqrt(np.mean([e[a] ** 2 for e in cal_ms]))) for a in e0}, e_noise),
+        "calibration": {a: calibration_rms([e[a] for e in cal_ms], e_noise[a]) for a in e0},
         "sphere_bias": excess(e_clean, e0),
         "motion_blur": excess(run(session, noisy(blur=True)), e_noise),
         "timing_jitter": excess(run(session, noisy(jitter=True)), e_noise),
@@ -76,6 +77,23 @@ def estimate_error_budget(session: Session, results_dir: Path, *, twin_duration_
     }
     total = {a: float(np.hypot(e_full[a], sources["calibration"][a])) for a in e0}
     return _budget_json(res, twin, window, total, sources, e_full, e0, sigma)
+
+
+def calibration_rms(draw_rms: list[float], noise_rms: float) -> float:
+    """The calibration's RMS angle error (deg) from Monte Carlo draws.
+
+    draw_rms (D,): each draw's RMS angle error; noise_rms: the same run's without a
+    calibration error.
+
+    A draw's excess b = sqrt(rms^2 - noise^2) is its systematic error, |N(0, s^2)| for a
+    calibration error within the covariance, so s^2 = median(b^2) / MEDIAN_CHI2_1. The
+    median, not the mean: where the board images left the distortion poorly determined, an
+    occasional draw bends the image edges so far that the reconstruction fails (a 13.9 deg
+    psi2 from one of four draws on a 48 %-coverage camera); that draw says the tails are
+    heavy, not what the typical error is.
+    """
+    excess_sq = np.maximum(np.square(draw_rms) - noise_rms ** 2, 0.0)
+    return float(np.sqrt(np.median(excess_sq) / MEDIAN_CHI2_1))
 
 
 def build_twin(session: Session, res: Results, duration_s: float) -> tuple[Twin, tuple[float, float]]:

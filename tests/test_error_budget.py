@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 
 from fake_results import DT, cameras, write_session
-from pipeline.error_budget import estimate_error_budget
+from pipeline.error_budget import calibration_rms, estimate_error_budget
 from pipeline.error_budget_twin import Twin, exact_tracks, render_twin
 from pipeline.io_utils import write_csv_atomic, write_json_atomic
 from pipeline.platform_log import read_platform_log
@@ -123,3 +123,11 @@ def test_calibration_draws_follow_the_calibration_covariance():
     np.testing.assert_allclose(spread, np.sqrt(np.diag(parameter_cov(cal, None))[:3]), rtol=0.15)
     exact = cameras(rms_px=0.0)[1]
     assert all(np.array_equal(perturbed_calibration(exact, rng, None).K, exact.K) for _ in range(3))
+
+def test_calibration_term_is_robust_to_a_failed_draw():
+    rng = np.random.default_rng(0)
+    s, noise = 0.05, 0.02
+    draws = np.hypot(np.abs(rng.normal(0.0, s, 4000)), noise)
+    assert calibration_rms(list(draws), noise) == pytest.approx(s, rel=0.05)
+    few = list(draws[:7]) + [13.9]  # one draw whose reconstruction failed
+    assert calibration_rms(few, noise) < 3 * s
