@@ -1,14 +1,15 @@
 """Decode-only vs decode + track + reconstruct on the same two-camera 960x720 PNG session, in one run.
 
-    /work/venv/bin/python benchmarks/bench_tracking.py [--frames 300] [--video] [--keep DIR]
+    /work/venv/bin/python benchmarks/bench_tracking.py [--frames 300] [--video] [--noise 3] [--keep DIR]
 
 Writes a synthetic session (two cameras, hook and payload markers of the same colour,
-cables, noise; PNG frames, or mp4v videos with --video), then times on the same frames (1) reading every frame through
-pipeline.frames, the cameras one after the other and concurrently (one thread each, as
-the tracker reads them), (2) pipeline.track.track_session (cameras concurrent), and
-(3) pipeline.reconstruct.reconstruct on the resulting tracks with the session's
-calibrations; prints wall and CPU time, frames per second per camera and the ratio of
-(2) + (3) to the concurrent decode. Also logs /proc/loadavg before and after.
+cables, Gaussian noise of --noise grey levels per channel; PNG frames, or mp4v videos with
+--video), then times on the same frames (1) reading every frame through pipeline.frames,
+the cameras one after the other and concurrently (one thread each, as the tracker reads
+them), (2) pipeline.track.track_session (cameras concurrent), and (3)
+pipeline.reconstruct.reconstruct on the resulting tracks with the session's calibrations;
+prints wall and CPU time, frames per second per camera and the ratio of (2) + (3) to the
+concurrent decode. Also logs /proc/loadavg before and after.
 """
 
 from __future__ import annotations
@@ -72,7 +73,7 @@ def _camera(name: str, yaw_deg: float) -> CameraCalibration:
     return CameraCalibration(name, SIZE, K, np.zeros(5), cv2.Rodrigues(R)[0].ravel(), -R @ centre, 0.1)
 
 
-def write_session(folder: Path, n: int, video: bool = False) -> None:
+def write_session(folder: Path, n: int, video: bool = False, noise: float = 3.0) -> None:
     cams = {"cam0": _camera("cam0", 0.0), "cam1": _camera("cam1", 70.0)}
     rng = np.random.default_rng(0)
     t = np.arange(n) * 0.02
@@ -89,7 +90,7 @@ def write_session(folder: Path, n: int, video: bool = False) -> None:
         else:
             (folder / name).mkdir(parents=True)
         for k in range(n):
-            img = background + rng.normal(0, 3, background.shape).astype(np.float32)
+            img = background + rng.normal(0, noise, background.shape).astype(np.float32)
             (a, m, p) = cal.project(np.array([A_W, M[k], K[k]]))
             for q0, q1 in ((a, m), (m, p)):
                 cv2.line(img, (int(q0[0] * 16), int(q0[1] * 16)), (int(q1[0] * 16), int(q1[1] * 16)),
@@ -132,13 +133,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--video", action="store_true", help="mp4v videos instead of PNG frames")
+    parser.add_argument("--noise", type=float, default=3.0, help="sensor noise, grey levels per channel (PNG size and "
+                        "decode time grow with it)")
     parser.add_argument("--keep", type=Path, help="write the session here and keep it")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     folder = args.keep or Path(tempfile.mkdtemp(prefix="bench_tracking_"))
     try:
         if not (folder / "session.toml").exists():
-            write_session(folder, args.frames, args.video)
+            write_session(folder, args.frames, args.video, args.noise)
         session = load_session(folder)
         from calibration import calibrate_camera
         cals = {c.name: calibrate_camera(session, c) for c in session.cameras}
