@@ -24,7 +24,7 @@ from scipy.optimize import least_squares
 from pipeline.errors import DataError, StageError
 from pipeline.fit_params import Parameter, apply_values, free_parameters, parameter_table
 from pipeline.fit_residuals import angle_metrics, coloured_covariance, swing_metrics, whiteness
-from pipeline.fit_motion import excitation_motion
+from pipeline.fit_motion import excitation_motion, renoised
 from pipeline.model import params_from_session, simulate, sinusoidal_motion, still_motion
 from pipeline.platform_log import PlatformLog, check_coverage
 from pipeline.session import ANGLES
@@ -40,6 +40,7 @@ SIM_TOL = 1e-8  # rtol = atol of the simulations inside the fit
 # window then needs a few iterations only (most of a cold fit's iterations are far away).
 COARSE_WINDOW_S, COARSE_FTOL, FTOL = 15.0, 1e-4, 1e-6
 N_THREADS = 2
+INPUT_DRAWS, INPUT_FTOL, INPUT_SEED = 8, 1e-4, 0  # the log-noise bootstrap (_input_covariance)
 INITIAL_WINDOW_S = 0.5  # the start state is a cubic fitted to this much of the record
 TYPICAL = (("rig.damping.", 0.1), ("antiswing.k_l", 0.1), ("antiswing.pretension_n", 1.0), ("simulation.", 1.0),
            ("fit.time_offset_s", 0.01))
@@ -190,7 +191,7 @@ def fit_session(session, aligned: pd.DataFrame, platform_log: PlatformLog | None
         raise StageError(f"{session.toml_path}: key 'fit.free': no free parameter left to fit")
     with ThreadPoolExecutor(N_THREADS) as pool:
         problem, res, counts = _solve(_Problem(params, table, motion, data, clock, pool, _offset_prior(aligned, data)))
-    std, corr, std_summary = _uncertainty(problem, res)
+        std, corr, std_summary = _uncertainty(problem, res, platform_log if clock is not None else None)
     n = len(problem.free)
     fitted = [replace(p, value=float(v)) for p, v in zip(problem.free, res.x)]
     table = [next((f for f in fitted if f.name == p.name), p) for p in table]
@@ -200,7 +201,7 @@ def fit_session(session, aligned: pd.DataFrame, platform_log: PlatformLog | None
     info = {"cost": float(res.cost), **{k: int(v) for k, v in counts.items()}, "status": int(res.status),
             "message": str(res.message), "loss": "soft_l1", "f_scale": F_SCALE, "n_samples": int(problem.mask.sum()),
             "window_s": [float(data.t[0]), float(data.t[-1])], "excitation": source,
-            "excitation_smoothing": smoothing, "std_method": "newey-west", "std_detail": std_summary,
+            "excitation_smoothing": smoothing, "std_method": std_summary.pop("method"), "std_detail": std_summary,
             "alignment_offset_s": None if clock is None else clock[0], "measurement_offsets": offsets,
             "wall_s": time.perf_counter() - started}
     log.info("fit: %d free parameters, cost %.4g, %d simulations, %.2f s", len(fitted), res.cost,
@@ -312,22 +313,51 @@ def _initial_state(data: _Data) -> tuple[np.ndarray, np.ndarray]:
     return q0, qd0
 
 
-def _uncertainty(problem: _Problem, res) -> tuple[np.ndarray, np.ndarray, dict]:
+def _uncertainty(problem: _Problem, res, platform_log: PlatformLog | None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Std (n,), correlation (n, n) and a summary of the free parameters' uncertainty.
 
-    The covariance allows for coloured residuals (fit_residuals.coloured_covariance):
-    the robust-scaled Jacobian and residuals (soft_l1: r sqrt(rho')) at the solution.
+    The data's share allows for coloured residuals (fit_residuals.coloured_covariance):
+    the robust-scaled Jacobian and residuals (soft_l1: r sqrt(rho')) at the solution. With a
+    platform log driving the model, the log's own noise is added (_input_covariance).
     """
     z = (res.fun / F_SCALE) ** 2
     fun = res.fun * (1.0 + z) ** -0.25
-    series = problem.series
-    cov, summary = coloured_covariance(res.jac, fun, series, res.jac.shape[0] - res.jac.shape[1])
+    cov, summary = coloured_covariance(res.jac, fun, problem.series, res.jac.shape[0] - res.jac.shape[1])
+    summary["bandwidth_samples"] = {ANGLES[k]: v for k, v in summary["bandwidth_samples"].items() if k < 4}
+    summary["std_ratio_to_white"] = summary["std_ratio_to_white"][:len(problem.free)]
+    summary["method"] = "newey-west"
+    if platform_log is not None:
+        cov_input = _input_covariance(problem, res.x, platform_log)
+        summary["input_std"] = np.sqrt(np.diag(cov_input))[:len(problem.free)].tolist()
+        summary["input_draws"] = INPUT_DRAWS
+        summary["method"] = f"newey-west + platform-log noise ({INPUT_DRAWS} bootstrap draws)"
+        cov = cov + cov_input
     std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(std, std)
-    summary["bandwidth_samples"] = {ANGLES[k]: v for k, v in summary["bandwidth_samples"].items() if k < 4}
-    summary["std_ratio_to_white"] = summary["std_ratio_to_white"][:len(problem.free)]
     return std, np.nan_to_num(corr), summary
+
+
+def _input_covariance(problem: _Problem, x: np.ndarray, platform_log: PlatformLog) -> np.ndarray:
+    """Covariance (n, n) of x from the platform log's noise: a parametric bootstrap.
+
+    The model is driven by the denoised log, so the logger's noise becomes a random forcing
+    that the residuals' covariance does not see (errors in the input, not the output). On
+    the sea5 sample's true angles, re-noised logs moved theta1's damping by 0.030 N m s
+    (its Newey-West std: 0.011) and k_l by 0.0007 (0.0002). Each draw adds fresh noise of
+    each channel's estimated std to the log, denoises it as the fit does, and refits from x
+    (warm start, loose tolerance); the draws' covariance is the input's share.
+    """
+    rng = np.random.default_rng(INPUT_SEED)
+    offset, drift = problem.clock
+    draws = []
+    for _ in range(INPUT_DRAWS):
+        motion, _ = excitation_motion(renoised(platform_log, rng), offset, drift, problem.data.t[0], problem.data.t[-1])
+        redraw = _Problem(problem.params, problem.table, motion, problem.data, problem.clock, problem.pool,
+                          problem.prior_deg)
+        draws.append(least_squares(redraw.residuals, x, jac=redraw.jacobian, bounds=problem.bounds, method="trf",
+                                   loss="soft_l1", f_scale=F_SCALE, x_scale=problem.x_scale, ftol=INPUT_FTOL).x)
+    return np.atleast_2d(np.cov(np.array(draws), rowvar=False))
 
 
 def _result(table, std, corr, data: _Data, sim: np.ndarray, info: dict) -> FitResult:

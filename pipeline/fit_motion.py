@@ -21,6 +21,7 @@ See docs/fit.md.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 
 import numpy as np
@@ -79,6 +80,14 @@ def block_means(platform_log: PlatformLog, block_s: float) -> tuple[PlatformLog,
     mean = lambda x: (np.bincount(index, weights=x) / np.maximum(counts, 1))[used]  # noqa: E731
     return (PlatformLog(mean(t), *(mean(getattr(platform_log, c)) for c in _CHANNELS), path=platform_log.path),
             counts[used].astype(float))
+
+
+def renoised(platform_log: PlatformLog, rng: np.random.Generator) -> PlatformLog:
+    """The log with fresh white noise of each channel's own noise std (noise_std) added:
+    one parametric-bootstrap draw of what the logger's noise does to the excitation."""
+    noisy = {c: getattr(platform_log, c) + rng.normal(0.0, noise_std(getattr(platform_log, c)), platform_log.t_s.size)
+             for c in _CHANNELS}
+    return dataclasses.replace(platform_log, **noisy)
 
 
 def noise_std(x: np.ndarray) -> float:

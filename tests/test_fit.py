@@ -76,6 +76,11 @@ def test_fit_driven_by_the_aligned_log_finds_a_residual_offset(tmp_path):
     assert abs(dt["value"] + 0.01) < max(2 * dt["std"], 2e-3)
     assert out["parameters"]["antiswing.k_l"]["value"] == pytest.approx(0.5, rel=0.05)
     assert out["excitation"] == "platform_log" and out["alignment_offset_s"] == pytest.approx(offset + 0.01)
+    # the log's noise is a random input: its bootstrap share is in the std, never below the residuals' share
+    assert "platform-log noise" in out["std_method"]
+    names = [n for n, p in out["parameters"].items() if p["free"]]
+    input_std = dict(zip(names, out["std_detail"]["input_std"]))
+    assert 0.0 < input_std["antiswing.k_l"] <= out["parameters"]["antiswing.k_l"]["std"]
     assert all(out["metrics"][a]["fit_percent"] >= 95.0 for a in ANGLES)
 
 
