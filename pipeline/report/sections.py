@@ -183,7 +183,12 @@ def fit_section(session: Session, res: Results):
                for a, m in res.fit.get("metrics", {}).items()]
     body = table(["parameter (session.toml key)", "value", "std (1σ)", "bounds", ""], params)
     body += table(["angle", "RMSE (°)", "fit (%)", "max |error| (°)"], metrics)
-    body += '<p class="note">fit % = 100 · (1 − ‖y − ŷ‖ / ‖y − mean y‖).</p>'
+    offsets = [[a, o.get("value"), o.get("std"), o.get("prior_std")]
+               for a, o in (res.fit.get("measurement_offsets") or {}).items()]
+    if offsets:
+        body += table(["angle", "measurement offset (°)", "std (1σ)", "prior std (calibration)"], offsets)
+    body += ('<p class="note">fit % = 100 · (1 − ‖y − ŷ‖ / ‖y − mean y‖), ŷ the simulation plus the measurement '
+             f'offset (the calibration\'s constant error per angle). Std: {res.fit.get("std_method", "–")}.</p>')
     return "fit", "Fitted parameters and metrics", body
 
 
