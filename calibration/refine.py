@@ -36,10 +36,11 @@ LOSS_SCALE_PX = 2.5  # Cauchy scale: a mis-identified blob's pull fades beyond t
 OUTLIER_PX = 3 * LOSS_SCALE_PX  # the reported RMS leaves out marker errors beyond this (counted apart)
 MIN_EFFECT_PX = 0.3  # a refinement moving no camera's image of the rig by more is within the tracker's
 #                     own sub-pixel biases (free_swing: 0.09 px on the payload): the board poses are kept
-CONSISTENT_FACTOR = 2.0  # board poses whose marker RMS is within this many times the tracking noise are kept:
+CONSISTENT_FACTOR = 5.0  # board poses whose marker RMS is within this many times the tracking noise are kept:
 #   the refinement cannot tell their pose error from the intrinsics' error and the tracker's
-#   sub-pixel biases, and on six free-swing sessions (benchmarks/bench_honesty.py) its pose
-#   changes of 0.07-0.42 deg made theta1 2-3.6x worse every time it was applied
+#   sub-pixel biases. On eight 12 s free-swing sessions (benchmarks/bench_honesty.py) good
+#   board poses left 1.5-3.6x the noise, and the refinement, applied four times, made theta1
+#   2-3.6x worse every time; the earlier bad board poses it repaired left 8.2x.
 MAX_CHANGE = (5.0, 0.3)  # deg, m: a larger change is not trusted; the board calibrations are kept
 MAX_EVALUATIONS = 100  # Gauss-Newton converges in ~10 from the ray-cast start; this bounds a bad case
 
