@@ -1,7 +1,7 @@
 """Honesty of the reported angle std and the error budget, over many synthetic sessions.
 
     python benchmarks/bench_honesty.py [--scenario sample_data/free_swing/scenario.toml] [--seeds 8]
-        [--first-seed 100] [--duration 12] [--out DIR] [--jobs 1]
+        [--first-seed 100] [--duration 12] [--out DIR] [--jobs 1] [--vary-setup]
 
 One session cannot tell whether the reported uncertainty is honest: its calibration error
 is one random draw. So the scenario is rendered with N seeds (`python -m pipeline synth`),
@@ -10,7 +10,9 @@ benchmarks/score_truth.py. Per angle the summary gives the spread of std/RMSE ov
 the pooled share of frames within 2 std, the budget/RMSE ratio, and the ensemble ratio
 z = sqrt(mean RMSE^2) / sqrt(mean std^2) (about 1 for an honest std); plus the fit's
 damping z-scores and the alignment errors in their std when present. DIR keeps every
-session, its results, the logs, scores.json and summary.json.
+session, its results, the logs, scores.json and summary.json; run again into the same DIR
+(after a pipeline change), a seed whose scenario is unchanged keeps its session and the
+pipeline re-runs only the stages whose inputs changed.
 """
 
 from __future__ import annotations
@@ -35,14 +37,31 @@ from pipeline.synth.toml_out import dumps  # noqa: E402
 from score_truth import ANGLES, score  # noqa: E402
 
 log = logging.getLogger("bench_honesty")
+SETUP_CAMERA_M, SETUP_AIM_M, SETUP_BOARD_M = 0.15, 0.03, 0.03  # --vary-setup draws (std per axis)
 
 
-def seed_scenario(src: Path, seed: int, duration: float, dest: Path) -> Path:
-    """Write a copy of scenario src with [synth] seed and both durations replaced; returns its path."""
+def seed_scenario(src: Path, seed: int, duration: float, dest: Path, vary_setup: bool = False) -> Path:
+    """Write a copy of scenario src with [synth] seed and both durations replaced; returns its path.
+
+    vary_setup: also move every camera (position by SETUP_CAMERA_M, aim by SETUP_AIM_M per
+    axis, Gaussian) and the world board (in its plane, SETUP_BOARD_M) by draws of the seed.
+    Without it every seed shares one world-board view, and so its corner detector's
+    systematic error and the pose bias that follows (docs/benchmarks.md): the seeds then
+    sample the noise only, not the calibration error.
+    """
     raw = tomllib.loads(src.read_text())
     raw["synth"]["seed"] = seed
     raw["synth"]["duration_s"] = duration
     raw["simulation"]["duration_s"] = duration
+    if vary_setup:
+        rng = np.random.default_rng([seed, 7])
+        for cam in raw["synth"]["camera"]:
+            cam["position_m"] = (np.asarray(cam["position_m"]) + rng.normal(0.0, SETUP_CAMERA_M, 3)).round(4).tolist()
+            cam["look_at_m"] = (np.asarray(cam["look_at_m"]) + rng.normal(0.0, SETUP_AIM_M, 3)).round(4).tolist()
+        board = raw["synth"]["world_board"]
+        shift = rng.normal(0.0, SETUP_BOARD_M, 2)
+        board["origin_m"] = (np.asarray(board["origin_m"]) + shift[0] * np.asarray(board["x_axis"])
+                             + shift[1] * np.asarray(board["y_axis"])).round(4).tolist()
     dest.mkdir(parents=True, exist_ok=True)
     path = dest / "scenario.toml"
     path.write_text(dumps(raw, header=f"{src} with seed {seed}, duration {duration} s (bench_honesty)"))
@@ -59,13 +78,15 @@ def _pipeline(args: list, logfile: Path) -> None:
         raise RuntimeError(f"pipeline {args[0]} exited {rc}: " + " | ".join(tail))
 
 
-def run_seed(scenario: Path, seed: int, duration: float, out: Path) -> dict:
+def run_seed(scenario: Path, seed: int, duration: float, out: Path, vary_setup: bool = False) -> dict:
     """Synthesize, run and score one seed; returns {seed, seconds, scores} or {seed, seconds, error}."""
     folder = out / f"seed_{seed}"
     started = time.perf_counter()
     try:
-        path = seed_scenario(scenario, seed, duration, folder)
-        _pipeline(["synth", path, folder / "session"], folder / "synth.log")
+        previous = (folder / "scenario.toml").read_text() if (folder / "scenario.toml").exists() else None
+        path = seed_scenario(scenario, seed, duration, folder, vary_setup)
+        if previous != path.read_text() or not (folder / "session" / "session.toml").exists():
+            _pipeline(["synth", path, folder / "session"], folder / "synth.log")  # else: the same session, kept
         _pipeline(["run", folder / "session", "--out", folder / "results"], folder / "run.log")
         result = {"seed": seed, "scores": score(folder / "session", folder / "results")}
     except Exception as exc:  # a failed seed is reported, the others still count
@@ -130,6 +151,7 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=12.0, help="overrides [synth] and [simulation] duration_s")
     ap.add_argument("--out", type=Path, help="kept output folder (default a new temp folder)")
     ap.add_argument("--jobs", type=int, default=1, help="seeds run at once")
+    ap.add_argument("--vary-setup", action="store_true", help="move the cameras and the world board per seed")
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
     out = (args.out or Path(tempfile.mkdtemp(prefix="bench_honesty_"))).resolve()
@@ -139,7 +161,7 @@ def main() -> None:
     log.info("%d seeds of %s (%.1f s) into %s, %d at once", len(seeds), scenario, args.duration, out, args.jobs)
     started, runs = time.perf_counter(), []
     with ThreadPoolExecutor(max(1, args.jobs)) as pool:
-        futures = [pool.submit(run_seed, scenario, s, args.duration, out) for s in seeds]
+        futures = [pool.submit(run_seed, scenario, s, args.duration, out, args.vary_setup) for s in seeds]
         for k, fut in enumerate(futures, 1):
             runs.append(fut.result())
             r = runs[-1]
@@ -150,7 +172,7 @@ def main() -> None:
     if not good:
         log.error("every seed failed")
         sys.exit(1)
-    summary = {"scenario": str(scenario), "duration_s": args.duration, "seeds": seeds,
+    summary = {"scenario": str(scenario), "duration_s": args.duration, "seeds": seeds, "vary_setup": args.vary_setup,
                "failed": {r["seed"]: r["error"] for r in runs if "error" in r},
                "seconds_per_seed": float(np.mean([r["seconds"] for r in runs])),
                "angles": angle_summary(good), "z": z_summary(good)}
