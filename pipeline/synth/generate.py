@@ -15,12 +15,12 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from tqdm import tqdm
 
 from calibration.io import CameraCalibration, save_calibration
 from pipeline.errors import DataError, SessionError
 from pipeline.io_utils import write_csv_atomic, write_json_atomic, write_text_atomic
 from pipeline.model import PlatformMotion, params_from_session, simulate, sinusoidal_motion, still_motion
+from pipeline.progress import progress
 from pipeline.session import ANGLES, Session, load_session
 from pipeline.synth import toml_out
 from pipeline.synth.board import board_visible, calibration_poses, render_board, world_board_pose
@@ -88,7 +88,7 @@ def _write_camera(root: Path, sc: Scenario, index: int, view: CameraView, motion
     target = root / (cam.name if cam.format == "png" else f"{cam.name}.{cam.format}")
     sink = FrameSink(target, cam.format, 1.0 / session.frame_interval_s, cam.image_size, cam.gray)
     try:
-        for k, t in tqdm(zip(counters, times), total=len(counters), desc=cam.name, leave=False):
+        for k, t in progress(zip(counters, times), total=len(counters), desc=cam.name, unit="frame"):
             sub = exposure_times(t, cam.imaging.exposure_s, cam.imaging.substeps)
             states = rig_states(session, motion, trajectory, sub)
             sink.write(int(k), render_frame(scene, view, states, cam.imaging, _rng(sc.seed, _FRAME, index, int(k)),
