@@ -40,7 +40,7 @@ SIM_TOL = 1e-8  # rtol = atol of the simulations inside the fit
 # window then needs a few iterations only (most of a cold fit's iterations are far away).
 COARSE_WINDOW_S, COARSE_FTOL, FTOL = 15.0, 1e-4, 1e-6
 N_THREADS = 2
-INPUT_DRAWS, INPUT_FTOL, INPUT_SEED = 8, 1e-4, 0  # the log-noise bootstrap (_input_covariance)
+INPUT_DRAWS, INPUT_SEED = 16, 0  # the log-noise bootstrap (_input_covariance)
 INITIAL_WINDOW_S = 0.5  # the start state is a cubic fitted to this much of the record
 TYPICAL = (("rig.damping.", 0.1), ("antiswing.k_l", 0.1), ("antiswing.pretension_n", 1.0), ("simulation.", 1.0),
            ("fit.time_offset_s", 0.01))
@@ -327,7 +327,7 @@ def _uncertainty(problem: _Problem, res, platform_log: PlatformLog | None) -> tu
     summary["std_ratio_to_white"] = summary["std_ratio_to_white"][:len(problem.free)]
     summary["method"] = "newey-west"
     if platform_log is not None:
-        cov_input = _input_covariance(problem, res.x, platform_log)
+        cov_input = _input_covariance(problem, res, platform_log)
         summary["input_std"] = np.sqrt(np.diag(cov_input))[:len(problem.free)].tolist()
         summary["input_draws"] = INPUT_DRAWS
         summary["method"] = f"newey-west + platform-log noise ({INPUT_DRAWS} bootstrap draws)"
@@ -338,26 +338,31 @@ def _uncertainty(problem: _Problem, res, platform_log: PlatformLog | None) -> tu
     return std, np.nan_to_num(corr), summary
 
 
-def _input_covariance(problem: _Problem, x: np.ndarray, platform_log: PlatformLog) -> np.ndarray:
-    """Covariance (n, n) of x from the platform log's noise: a parametric bootstrap.
+def _input_covariance(problem: _Problem, res, platform_log: PlatformLog) -> np.ndarray:
+    """Covariance (n, n) of the free parameters from the platform log's noise: a linearised bootstrap.
 
     The model is driven by the denoised log, so the logger's noise becomes a random forcing
     that the residuals' covariance does not see (errors in the input, not the output). On
     the sea5 sample's true angles, re-noised logs moved theta1's damping by 0.030 N m s
     (its Newey-West std: 0.011) and k_l by 0.0007 (0.0002). Each draw adds fresh noise of
-    each channel's estimated std to the log, denoises it as the fit does, and refits from x
-    (warm start, loose tolerance); the draws' covariance is the input's share.
+    each channel's estimated std to the log and denoises it as the fit does; the solution's
+    shift is one Gauss-Newton step from it, dx = -(J'J)^-1 J' (r_draw - r), with J and the
+    robust weights of the solution: one simulation per draw instead of a refit (on the sea5
+    sample ten full refits gave 0.033 / 0.062 / 0.012 / 0.017 / 0.0006 for the damping and
+    k_l against these 0.042 / 0.043 / 0.008 / 0.014 / 0.0007, within the draws' scatter of
+    about 25 %, and cost 5 s more on a 60 s record). The draws' covariance is the input's share.
     """
     rng = np.random.default_rng(INPUT_SEED)
     offset, drift = problem.clock
-    draws = []
+    scale = (1.0 + (res.fun / F_SCALE) ** 2) ** -0.25  # soft_l1's sqrt(rho') at the solution
+    step = -np.linalg.pinv(res.jac.T @ res.jac) @ res.jac.T  # (n, M)
+    shifts = []
     for _ in range(INPUT_DRAWS):
         motion, _ = excitation_motion(renoised(platform_log, rng), offset, drift, problem.data.t[0], problem.data.t[-1])
         redraw = _Problem(problem.params, problem.table, motion, problem.data, problem.clock, problem.pool,
                           problem.prior_deg)
-        draws.append(least_squares(redraw.residuals, x, jac=redraw.jacobian, bounds=problem.bounds, method="trf",
-                                   loss="soft_l1", f_scale=F_SCALE, x_scale=problem.x_scale, ftol=INPUT_FTOL).x)
-    return np.atleast_2d(np.cov(np.array(draws), rowvar=False))
+        shifts.append(step @ ((redraw.residuals(res.x) - res.fun) * scale))
+    return np.atleast_2d(np.cov(np.array(shifts), rowvar=False))
 
 
 def _result(table, std, corr, data: _Data, sim: np.ndarray, info: dict) -> FitResult:
