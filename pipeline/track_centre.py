@@ -211,9 +211,13 @@ def contrast_centroid(grey: np.ndarray, centre: tuple[float, float], radius: flo
         if ring.sum() < 8:
             return None
         contrast = grey - np.float32(np.median(grey[ring]))
-        inner = float(np.mean(contrast[d <= max(radius - 0.5, 0.75)]))
+        core = d <= max(radius - 0.5, 0.75)
+        inner = float(np.mean(contrast[core])) if core.any() else 0.0
         if abs(inner) < min_contrast:
             return None
         weights = np.clip(np.sign(inner) * contrast, 0.0, None) * (d <= radius + CONTRAST_RIM_PX)
-        c = np.array([(weights * xs).sum(), (weights * ys).sum()]) / weights.sum()
+        total = float(weights.sum())
+        if not total > 0.0:
+            return None
+        c = np.array([(weights * xs).sum(), (weights * ys).sum()]) / total
     return c

@@ -142,3 +142,8 @@ def test_grey_contrast_centroid_refuses_a_marker_as_grey_as_its_background():
     disc = _disc(shape, (12.0, 12.0), 3.0)
     grey = np.full(shape, 100.0, np.float32) + np.float32(2.0) * disc  # 2 grey levels of contrast
     assert contrast_centroid(grey, (12.0, 12.0), 3.0, 0.04 * 255) is None
+
+
+def test_grey_contrast_centroid_of_a_blob_outside_its_roi_is_none():
+    grey = np.full((25, 25), 100.0, np.float32)
+    assert contrast_centroid(grey, (28.0, 12.0), 3.0, 0.04 * 255) is None  # its ring is in the ROI, its core is not
