@@ -1,9 +1,9 @@
 """Round trip: pipeline/synth session -> calibrate -> track -> reconstruct, against truth/truth.csv.
 
 Small sessions (4 s, 320 x 240, light rendering) keep this quick. Tracking and the filter
-are checked through the true calibrations (truth/<cam>.json), where the targets hold;
-the same through calibration.calibrate_camera is an expected failure until the
-calibration's extrinsics are accurate enough (see docs/reconstruction.md).
+are checked through the true calibrations (truth/<cam>.json), and the whole chain through
+calibration.calibrate_camera's board calibrations (8 cm squares: at 320 x 240 the 6 cm
+board's world image is too small to be found).
 """
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ import pytest
 
 from calibration import calibrate_camera
 from calibration.io import load_calibration
-from pipeline.errors import DataError
 from pipeline.reconstruct import reconstruct
 from pipeline.session import ANGLES, load_session
 from pipeline.synth import synthesize
@@ -24,6 +23,7 @@ from pipeline.track import track_session
 
 SCENARIO = Path(__file__).resolve().parents[1] / "sample_data" / "free_swing" / "scenario.toml"
 _SMALL = {'duration_s = 20.0\nboard_poses = 14': 'duration_s = 4.0\nboard_poses = 8',
+          'square_m = 0.06': 'square_m = 0.08',  # at 320 x 240 a 6 cm chessboard's world image is too small to find
           'format = "mp4"': 'format = "png"', 'exposure_s = 0.004': 'exposure_s = 0.004\nsubsteps = 2\nsupersample = 2',
           'image_size = [640, 480]': 'image_size = [320, 240]', 'focal_px = [560.0, 560.0]': 'focal_px = [280.0, 280.0]',
           'focal_px = [600.0, 600.0]': 'focal_px = [300.0, 300.0]', 'principal_px = [322.4, 238.1]': 'principal_px = [161.2, 119.1]',
@@ -93,9 +93,9 @@ def test_one_grey_camera_round_trip(grey):
     assert_reconstruction_ok(session, reconstruct(session, tracks, cals, calibration_std=False), 0.3)  # exact calibrations
 
 
-@pytest.mark.xfail(strict=True, raises=DataError,
-                   reason="at 320x240 the world board is too small to be found in cam1's extrinsics image")
 def test_two_colour_cameras_with_estimated_calibration(colour):
+    """The whole chain through the board calibrations (measured: RMSE 0.065 / 0.079 / 0.027 /
+    0.045 deg, std / RMSE 1.15 / 1.01 / 1.89 / 1.93, all errors within 2 std)."""
     session, tracks, _ = colour
     cals = {c.name: calibrate_camera(session, c) for c in session.cameras}
     assert_reconstruction_ok(session, reconstruct(session, tracks, cals), 0.1)
