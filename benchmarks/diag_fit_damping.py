@@ -1,0 +1,111 @@
+"""Where the fit's damping error comes from, over the seeds of a bench_honesty.py folder.
+
+    python benchmarks/diag_fit_damping.py DIR      # DIR: a bench_honesty.py --out folder (free swing)
+
+For every seed the damping is refitted (fit_session, no platform log) from four versions of
+the angles, and its z = (value - truth) / std is summarised per angle (rms z, count beyond
+2; an honest std gives rms z about 1):
+
+* ``measured``: the run's aligned.csv;
+* ``true calibration``: the run's tracks reconstructed through the true calibrations;
+* ``true pixels``: the true sphere-image centres + PIXEL_NOISE_PX white noise, through the
+  true calibrations and the UKF + RTS smoother (no tracker, no calibration error);
+* ``truth + white``: truth.csv + ANGLE_NOISE_DEG white noise (no reconstruction at all).
+
+docs/fit.md ("Limits") quotes the result: the std is honest on white angle noise and too
+small by the same factor from the reconstruction's own error on exact pixels onwards.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from calibration.io import load_calibration  # noqa: E402
+from pipeline.fit import fit_session  # noqa: E402
+from pipeline.model.geometry import rig_points  # noqa: E402
+from pipeline.reconstruct import reconstruct  # noqa: E402
+from pipeline.session import ANGLES, load_session  # noqa: E402
+from pipeline.synth.rig import trajectory_from_samples  # noqa: E402
+from pipeline.ukf_model import sphere_image_centre  # noqa: E402
+
+PIXEL_NOISE_PX, ANGLE_NOISE_DEG = 0.07, 0.03
+PAYLOAD_ROLES = ("hook", "payload")
+
+
+def exact_tracks(session, tracks: pd.DataFrame, truth: pd.DataFrame, cals: dict, rng) -> pd.DataFrame:
+    """tracks with the hook and payload rows replaced by their true image centres + white noise."""
+    q = np.radians(truth[[f"{a}_deg" for a in ANGLES]].to_numpy())
+    trajectory = trajectory_from_samples(truth.t_s.to_numpy(), q)
+    out = tracks.copy()
+    A = np.asarray(session.rig.suspension_point_m, float)
+    for marker in session.markers:
+        if marker.role not in PAYLOAD_ROLES:
+            continue
+        for name, cal in cals.items():
+            rows = (out.camera == name) & (out.marker == marker.name)
+            t = out.loc[rows, "t_s"].to_numpy()
+            M, K = rig_points(np.broadcast_to(A, (t.size, 3)), trajectory(t), session.rig.main_cable_m,
+                              session.rig.link_cable_m)
+            centres = sphere_image_centre(cal.R, np.ravel(cal.tvec), M if marker.role == "hook" else K,
+                                          np.full(t.size, marker.radius_m))
+            uv = cal.project(centres) + rng.normal(0.0, PIXEL_NOISE_PX, (t.size, 2))
+            out.loc[rows, ["u_px", "v_px"]] = uv
+            out.loc[rows, "status"] = "ok"
+    return out
+
+
+def angle_versions(seed: Path, rng) -> tuple[object, dict, dict]:
+    """The session, {version: angles DataFrame} and the true damping {angle: value}."""
+    session = load_session(seed / "session" / "session.toml")
+    truth = pd.read_csv(seed / "session" / "truth" / "truth.csv")
+    damping = json.loads((seed / "session" / "truth" / "truth.json").read_text())["model"]["damping"]
+    tracks = pd.read_csv(seed / "results" / "tracks.csv")
+    true_cals = {c.name: load_calibration(seed / "session" / "truth" / f"{c.name}.json") for c in session.cameras}
+    measured = pd.read_csv(seed / "results" / "aligned.csv")
+    white = measured[["t_s"]].copy()
+    on_grid = truth.set_index(np.round(truth.t_s, 6)).reindex(np.round(white.t_s, 6))
+    for a in ANGLES:
+        white[f"{a}_deg"] = on_grid[f"{a}_deg"].to_numpy() + rng.normal(0.0, ANGLE_NOISE_DEG, len(white))
+        white[f"{a}_std_deg"] = ANGLE_NOISE_DEG
+    versions = {
+        "measured": measured,
+        "true calibration": reconstruct(session, tracks, true_cals).angles,
+        "true pixels": reconstruct(session, exact_tracks(session, tracks, truth, true_cals, rng), true_cals,
+                                   calibration_std=False).angles,
+        "truth + white": white,
+    }
+    return session, versions, dict(zip(ANGLES, damping))
+
+
+def damping_z(session, angles: pd.DataFrame, truth: dict) -> list[float]:
+    params = fit_session(session, angles, None, None).to_json()["parameters"]
+    return [(params[f"rig.damping.{a}_n_m_s"]["value"] - truth[a]) / params[f"rig.damping.{a}_n_m_s"]["std"]
+            for a in ANGLES]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("folder", type=Path, help="a bench_honesty.py --out folder")
+    args = parser.parse_args()
+    rng = np.random.default_rng(3)
+    z: dict[str, list] = {}
+    for seed in sorted(args.folder.glob("seed_*")):
+        session, versions, truth = angle_versions(seed, rng)
+        for name, angles in versions.items():
+            z.setdefault(name, []).append(damping_z(session, angles, truth))
+    for name, rows in z.items():
+        arr = np.array(rows)
+        print(f"{name:17s} rms z {' / '.join(f'{v:.2f}' for v in np.sqrt((arr ** 2).mean(axis=0)))}"
+              f"  (theta1 psi1 theta2 psi2), beyond 2: {int((np.abs(arr) > 2).sum())} of {arr.size}")
+
+
+if __name__ == "__main__":
+    main()
