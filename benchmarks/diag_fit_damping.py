@@ -8,7 +8,7 @@ the angles, and its z = (value - truth) / std is summarised per angle (rms z, co
 
 * ``measured``: the run's aligned.csv;
 * ``true calibration``: the run's tracks reconstructed through the true calibrations;
-* ``true pixels``: the true sphere-image centres + PIXEL_NOISE_PX white noise, through the
+* ``true pixels``: the markers' true projections + PIXEL_NOISE_PX white noise, through the
   true calibrations and the UKF + RTS smoother (no tracker, no calibration error);
 * ``truth + white``: truth.csv + ANGLE_NOISE_DEG white noise (no reconstruction at all).
 
@@ -30,36 +30,23 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from calibration.io import load_calibration  # noqa: E402
 from pipeline.fit import fit_session  # noqa: E402
-from pipeline.model.geometry import rig_points  # noqa: E402
+from pipeline.error_budget_twin import Twin, exact_tracks  # noqa: E402
 from pipeline.reconstruct import reconstruct  # noqa: E402
 from pipeline.session import ANGLES, load_session  # noqa: E402
+from pipeline.synth.generate import scenario_motion  # noqa: E402
 from pipeline.synth.rig import trajectory_from_samples  # noqa: E402
-from pipeline.ukf_model import sphere_image_centre  # noqa: E402
 
 PIXEL_NOISE_PX, ANGLE_NOISE_DEG = 0.07, 0.03
-PAYLOAD_ROLES = ("hook", "payload")
 
 
-def exact_tracks(session, tracks: pd.DataFrame, truth: pd.DataFrame, cals: dict, rng) -> pd.DataFrame:
-    """tracks with the hook and payload rows replaced by their true image centres + white noise."""
+def true_pixel_tracks(session, tracks: pd.DataFrame, truth: pd.DataFrame, cals: dict, rng) -> pd.DataFrame:
+    """The markers' true projections at the run's frames + PIXEL_NOISE_PX white noise (the
+    error budget's exact_tracks, on a twin whose motion is the truth)."""
     q = np.radians(truth[[f"{a}_deg" for a in ANGLES]].to_numpy())
-    trajectory = trajectory_from_samples(truth.t_s.to_numpy(), q)
-    out = tracks.copy()
-    A = np.asarray(session.rig.suspension_point_m, float)
-    for marker in session.markers:
-        if marker.role not in PAYLOAD_ROLES:
-            continue
-        for name, cal in cals.items():
-            rows = (out.camera == name) & (out.marker == marker.name)
-            t = out.loc[rows, "t_s"].to_numpy()
-            M, K = rig_points(np.broadcast_to(A, (t.size, 3)), trajectory(t), session.rig.main_cable_m,
-                              session.rig.link_cable_m)
-            centres = sphere_image_centre(cal.R, np.ravel(cal.tvec), M if marker.role == "hook" else K,
-                                          np.full(t.size, marker.radius_m))
-            uv = cal.project(centres) + rng.normal(0.0, PIXEL_NOISE_PX, (t.size, 2))
-            out.loc[rows, ["u_px", "v_px"]] = uv
-            out.loc[rows, "status"] = "ok"
-    return out
+    frames = {c: tracks.loc[tracks.camera == c, ["frame", "t_s"]].drop_duplicates("frame") for c in cals}
+    twin = Twin(session, cals, scenario_motion(session), trajectory_from_samples(truth.t_s.to_numpy(), q), frames,
+                dict.fromkeys(cals, 0.0), dict.fromkeys(cals, False))
+    return exact_tracks(twin, sigma_px=dict.fromkeys(cals, PIXEL_NOISE_PX), rng=rng)
 
 
 def angle_versions(seed: Path, rng) -> tuple[object, dict, dict]:
@@ -78,8 +65,8 @@ def angle_versions(seed: Path, rng) -> tuple[object, dict, dict]:
     versions = {
         "measured": measured,
         "true calibration": reconstruct(session, tracks, true_cals).angles,
-        "true pixels": reconstruct(session, exact_tracks(session, tracks, truth, true_cals, rng), true_cals,
-                                   calibration_std=False).angles,
+        "true pixels": reconstruct(session, true_pixel_tracks(session, tracks, truth, true_cals, rng), true_cals,
+                                   sphere_correction=False, calibration_std=False).angles,
         "truth + white": white,
     }
     return session, versions, dict(zip(ANGLES, damping))
