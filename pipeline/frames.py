@@ -28,6 +28,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.errors import DataError
+from pipeline.png_decode import decode_png
 from pipeline.session import Camera
 
 log = logging.getLogger(__name__)
@@ -117,12 +118,23 @@ def frame_index(camera: Camera, frame_interval_s: float) -> pd.DataFrame:
 
 
 def _decode_png(path: Path) -> tuple[np.ndarray | None, str | None]:
+    """(image, None) or (None, error); pipeline.png_decode first, OpenCV for what it leaves (see there)."""
+    unreadable = f"{path.name}: missing, truncated or not a PNG"
     try:
-        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        data = path.read_bytes()
+    except OSError:
+        return None, unreadable
+    image = decode_png(data)
+    if image is not None:
+        return image, None
+    if not data:
+        return None, unreadable  # cv2.imdecode asserts on an empty buffer
+    try:
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     except cv2.error as exc:  # some corrupt files raise instead of returning None
         return None, f"{path.name}: cannot decode ({exc})"
     if image is None:
-        return None, f"{path.name}: missing, truncated or not a PNG"
+        return None, unreadable
     return image, None
 
 
