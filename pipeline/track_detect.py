@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from numba import njit
 
 DARK_FLOOR = 0.03  # of full scale, added to the grey level in the colour score's divisor
 MIN_CONTRAST = 0.04  # of full scale: a bright blob must rise at least this far
@@ -63,13 +64,26 @@ def color_reference(bgr) -> tuple[np.ndarray, float]:
 
 def color_score(roi: np.ndarray, direction: np.ndarray, rel_chroma: float) -> np.ndarray:
     """Colour score (h, w) float32 of a BGR ROI (h, w, 3), any integer dtype."""
-    x = roi.astype(np.float32) * np.float32(1.0 / full_scale(roi))
-    grey = x.mean(axis=2, keepdims=True)
-    chroma = x - grey
-    along = chroma @ direction
-    across = np.sqrt(np.maximum(np.einsum("ijk,ijk->ij", chroma, chroma) - along * along, 0.0))
-    score = (along - across) / ((grey[..., 0] + DARK_FLOOR) * rel_chroma)
-    return np.clip(score, 0.0, 1.0)
+    return _color_score(roi, np.float32(1.0 / full_scale(roi)), direction.astype(np.float32),
+                        np.float32(rel_chroma), np.float32(DARK_FLOOR))
+
+
+@njit(nogil=True, cache=True)
+def _color_score(roi, scale, direction, rel_chroma, dark_floor):  # pragma: no cover - compiled
+    # One pass per pixel instead of numpy's seven temporaries: it was half the tracker's time.
+    h, w = roi.shape[0], roi.shape[1]
+    out = np.empty((h, w), np.float32)
+    third = np.float32(1.0 / 3.0)
+    for i in range(h):
+        for j in range(w):
+            b, g, r = roi[i, j, 0] * scale, roi[i, j, 1] * scale, roi[i, j, 2] * scale
+            grey = (b + g + r) * third
+            cb, cg, cr = b - grey, g - grey, r - grey
+            along = cb * direction[0] + cg * direction[1] + cr * direction[2]
+            across = np.sqrt(max(cb * cb + cg * cg + cr * cr - along * along, np.float32(0.0)))
+            out[i, j] = min(max((along - across) / ((grey + dark_floor) * rel_chroma), np.float32(0.0)),
+                            np.float32(1.0))
+    return out
 
 
 def bright_score(roi: np.ndarray) -> np.ndarray:

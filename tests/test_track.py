@@ -107,3 +107,23 @@ def test_video_source(tmp_path):
     tracks = _track(folder)
     assert (tracks.status == "ok").all()
     assert np.linalg.norm(_uv(tracks, "hook") - truth[:, 0], axis=1).max() < 0.3
+
+
+def test_colour_score_is_one_on_the_marker_zero_on_grey_and_shading_invariant():
+    from pipeline.track_detect import DARK_FLOOR, color_reference, color_score
+    direction, rel = color_reference((40, 40, 200))
+    grey = np.array([280, 140]) / 3 / 255  # the marker lit, and in shadow at half the light
+    roi = np.array([[[40, 40, 200], [20, 20, 100], [128, 128, 128]],
+                    [[200, 40, 40], [0, 0, 0], [60, 50, 180]]], np.uint8)
+    score = color_score(roi, direction, rel)
+    assert score.shape == (2, 3) and score.dtype == np.float32
+    # the marker's own colour, lit and in shadow: hue and saturation score, the dark floor costs a little
+    assert score[0, :2] == pytest.approx(grey / (grey + DARK_FLOOR), abs=1e-6)
+    assert score[0, 2] == 0.0 and score[1, 1] == 0.0  # grey, black
+    assert score[1, 0] == 0.0  # another hue
+    assert 0.5 < score[1, 2] < 1.0  # a nearby, less saturated red
+    # 16-bit frames and non-contiguous ROIs (crops of a frame) score the same
+    assert np.allclose(color_score(roi.astype(np.uint16) * 257, direction, rel), score, atol=1e-6)
+    big = np.zeros((4, 7, 3), np.uint8)
+    big[1:3, 2:5] = roi
+    assert np.array_equal(color_score(big[1:3, 2:5], direction, rel), score)
