@@ -12,7 +12,7 @@ per-step F and Q (one per time step dt).
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -22,6 +22,9 @@ from scipy.optimize import minimize_scalar
 from pipeline.ukf_model import StateLayout, process_noise, transition
 
 log = logging.getLogger(__name__)
+
+PERSISTENT_GATED = 5  # camera frames in a row a marker is gated before it is used again, down-weighted
+CORROBORATION_S = 0.5  # ... when another camera saw the same marker pass the gate this recently
 
 
 @dataclass(frozen=True)
@@ -85,6 +88,8 @@ class FilterRun:
     n_gated: int = 0
     n_used: int = 0
     n_reinit: int = 0
+    gated_streak: dict = field(default_factory=dict)  # (camera, role) -> consecutive gatings
+    last_accepted: dict = field(default_factory=dict)  # (camera, role) -> time (s) it last passed the gate
 
     def neg2_profile_loglik(self) -> float:
         """-2 log L with R, Q scaled by the ML factor c = NIS / dof (concentrated likelihood)."""
@@ -149,9 +154,9 @@ def _transition_cache(layout: StateLayout, q_angle: float, q_pivot: float):
 
 
 def _update(setup: FilterSetup, x, P, g: Group, run: FilterRun, score: bool):
-    """Unscented update with one camera frame's markers; markers outside the gate are dropped."""
+    """Unscented update with one camera frame's markers; gated markers are dropped (see PERSISTENT_GATED)."""
     pts = setup.points
-    sigmas = pts.sigma_points(x, P)  # (2n+1, n)
+    sigmas = _sigma_points(pts, x, P)  # (2n+1, n)
     Z = setup.h(sigmas, setup.A_nom[g.event], g.cam, g.roles)  # (2n+1, 2k)
     R = setup.sigma_px[g.cam] ** 2 * np.eye(Z.shape[1])
     zp, S = unscented_transform(Z, pts.Wm, pts.Wc, R)  # zp = sum Wm Z_i; S = sum Wc dZ dZ' + R
@@ -166,14 +171,49 @@ def _update(setup: FilterSetup, x, P, g: Group, run: FilterRun, score: bool):
         run.nis += float(np.minimum(d2, setup.gate_chi2).sum())
         run.logdet += float(logdet2.sum())
         run.dof += 2 * len(d2)
-    if not ok.any():
+    # A marker gated in PERSISTENT_GATED frames in a row while another camera sees the same
+    # marker where the state expects it is used again, down-weighted (a Huber-type update: its
+    # pixel variance grows by d2 / gate): the state has drifted along the other camera's line
+    # of sight, and dropping the one camera that sees the drift fed it (sea5 in FFV1: cam1's
+    # payload gated 100 times within 5 s, psi2 0.44 deg off). A wrong blob far off still
+    # barely pulls (at 50 sigma its weight is 1/2500); with one camera nothing changes (on the
+    # real film2 video, re-using its gated hook made the filter restart 37 times instead of 4).
+    now = setup.times[g.event]
+    use = ok | ((_gated_streaks(run, g, ok) >= PERSISTENT_GATED) & _seen_elsewhere(run, g, now))
+    run.last_accepted.update({(g.cam, int(r)): now for r in g.roles[ok]})
+    if not use.any():
         return x, P
-    keep = np.repeat(ok, 2)
+    keep = np.repeat(use, 2)
+    inflate = np.repeat(np.maximum(d2[use] / setup.gate_chi2, 1.0), 2)
     S, Pxz, y = S[np.ix_(keep, keep)], Pxz[:, keep], y[keep]
+    S = S + np.diag(np.diag(R)[keep] * (inflate - 1.0))  # S = Pzz + R_eff
     K = np.linalg.solve(S, Pxz.T).T  # K = Pxz S^-1
     x = x + K @ y  # x = x + K y
     P = P - K @ S @ K.T  # P = P - K S K'
     return x, 0.5 * (P + P.T)
+
+
+def _sigma_points(pts: MerweScaledSigmaPoints, x: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """pts.sigma_points(x, P) without its Python loop over rows (a sixth of an update): (2n+1, n).
+
+    U = sqrt((lambda + n) P), lambda + n = alpha^2 (n + kappa); rows x, x + U_k, x - U_k.
+    """
+    U = pts.sqrt(pts.alpha**2 * (pts.n + pts.kappa) * P)
+    return np.vstack([x, x + U, x - U])
+
+
+def _gated_streaks(run: FilterRun, g: Group, ok: np.ndarray) -> np.ndarray:
+    """Consecutive gatings (k,) of each of g's markers (per camera and role), this frame included."""
+    streaks = np.array([0 if passed else run.gated_streak.get((g.cam, int(r)), 0) + 1
+                        for r, passed in zip(g.roles, ok)])
+    run.gated_streak.update({(g.cam, int(r)): int(n) for r, n in zip(g.roles, streaks)})
+    return streaks
+
+
+def _seen_elsewhere(run: FilterRun, g: Group, now: float) -> np.ndarray:
+    """(k,) bool: another camera's frame passed the gate with this role within CORROBORATION_S."""
+    return np.array([any(c != g.cam and role == r and now - t <= CORROBORATION_S
+                         for (c, role), t in run.last_accepted.items()) for r in g.roles.tolist()])
 
 
 def _marker_mahalanobis(y: np.ndarray, S: np.ndarray):

@@ -81,20 +81,45 @@ def test_vectorized_update_equals_filterpy_ukf():
     np.testing.assert_allclose(P_ours, ukf.P, atol=1e-12)
 
 
-def test_gate_drops_only_the_outlying_marker():
+def _two_marker_setup(cals, P):
+    """FilterSetup, x0 and h_batch for hook + payload seen by the cameras ``cals`` (state at rest)."""
     lay = StateLayout(n_angles=4, pivot=False, order=2)
-    cal = look_at_camera("c", FRONT)
     x = np.zeros(8)
-    P = np.diag(np.radians([0.5] * 4 + [5.0] * 4) ** 2)
 
     def h_batch(sigmas, A, cam, roles):
         M, K = rig_points(A, sigmas[:, :4], 1.0, 0.5)
-        return cal.project(np.stack([M, K], axis=1).reshape(-1, 3)).reshape(len(sigmas), 4)
+        return cals[cam].project(np.stack([M, K], axis=1).reshape(-1, 3)).reshape(len(sigmas), 4)
 
+    return FilterSetup(np.zeros(1), [[]], A_S[None], h_batch, lay, x, P, np.full(len(cals), 0.3)), x, h_batch
+
+
+def test_gate_drops_only_the_outlying_marker():
+    P = np.diag(np.radians([0.5] * 4 + [5.0] * 4) ** 2)
+    setup, x, h_batch = _two_marker_setup([look_at_camera("c", FRONT)], P)
     z = h_batch(x[None], A_S, 0, None)[0] + np.array([0.2, -0.1, 25.0, 0.0])  # payload 25 px off
-    setup = FilterSetup(np.zeros(1), [[]], A_S[None], h_batch, lay, x, P, np.array([0.3]))
     run = FilterRun(*(np.zeros(1) for _ in range(4)), {})
     x_new, _ = _update(setup, x, P, Group(0, 0, 0, 0, np.array([0, 1]), z), run, score=True)
     np.testing.assert_array_equal(run.accepted[0], [True, False])
     assert run.n_gated == 1 and run.dof == 4
     assert np.all(np.abs(np.degrees(x_new[:4])) < 0.2)  # the outlier did not pull the state
+
+
+def test_a_marker_gated_again_and_again_that_another_camera_corroborates_is_used_down_weighted():
+    """The state has drifted (payload 1.5 px off in one camera, 5 sigma): dropped at first; after
+    five gatings in a row it pulls, because the other camera saw the payload pass the gate; with
+    no such camera it stays dropped."""
+    P = np.diag(np.radians([0.01] * 4 + [0.1] * 4) ** 2)  # a confident state: S is mostly R
+    setup, x, h_batch = _two_marker_setup([look_at_camera("c0", FRONT), look_at_camera("c1", OBLIQUE)], P)
+    z = h_batch(x[None], A_S, 1, None)[0] + np.array([0.0, 0.0, 1.5, 0.0])
+    g = Group(0, 0, 1, 0, np.array([0, 1]), z)
+    for corroborated in (True, False):
+        run = FilterRun(*(np.zeros(1) for _ in range(4)), {})
+        if corroborated:
+            run.last_accepted[(0, 1)] = 0.0  # camera 0's payload passed the gate just now
+        pulls = []
+        for _ in range(6):
+            x_new, _ = _update(setup, x, P, g, run, score=False)
+            np.testing.assert_array_equal(run.accepted[0], [True, False])
+            pulls.append(np.degrees(np.abs(x_new[2:4]).max()))
+        assert max(pulls[:4]) < 1e-12  # gated: the hook (on target) says nothing about the payload
+        assert (pulls[4] > 1e-3) == corroborated  # down-weighted, but it pulls (0.0017 deg)
