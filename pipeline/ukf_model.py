@@ -22,8 +22,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from numba import njit
+
 from calibration.io import CameraCalibration
 from pipeline.model.geometry import rig_points, swing_angles
+from pipeline.model.nbkin import NJ, swing_frame
 
 ROLES = ("hook", "payload", "pivot")  # measurement roles, indexed 0, 1, 2 in groups
 
@@ -141,12 +144,51 @@ class MarkerProjector:
         return np.stack([M, K, A_s], axis=1)
 
     def __call__(self, sigmas: np.ndarray, A: np.ndarray, cam: int, roles: np.ndarray) -> np.ndarray:
-        """Sigma points (S, n) -> predicted z (S, 2k) for roles (k,) seen by camera ``cam``."""
-        P = self.points(sigmas, A)[:, roles, :].reshape(-1, 3)  # (S*k, 3), sigma-major
-        if self.sphere_correction:
-            R, t = self.poses[cam]
-            P = sphere_image_centre(R, t, P, np.tile(self.radii[roles], len(sigmas)))
+        """Sigma points (S, n) -> predicted z (S, 2k) for roles (k,) seen by camera ``cam``.
+
+        The same points as ``points`` + :func:`sphere_image_centre`, in one numba pass (the
+        numpy version was half of every filter update; a test checks they agree).
+        """
+        lay = self.layout
+        A_s = A + sigmas[:, lay.offset] if lay.pivot else np.broadcast_to(A, (len(sigmas), 3))
+        q = np.zeros((len(sigmas), 4))
+        q[:, : lay.n_angles] = sigmas[:, lay.angles]
+        R, t = self.poses[cam]
+        P = _apparent_marker_points(q, np.ascontiguousarray(A_s), self.L1, self.L2 or 0.0,
+                                    np.asarray(roles, np.int64), self.radii, R, t, self.sphere_correction)
         return self.cals[cam].project(P).reshape(len(sigmas), 2 * len(roles))
+
+
+@njit(**NJ)
+def _apparent_marker_points(q, A, L1, L2, roles, radii, R, t, correct):  # pragma: no cover - compiled
+    """q (S, 4), A (S, 3) -> (S*k, 3) world points of roles (k,), sigma-major; L2 = 0: no payload."""
+    S, k = q.shape[0], roles.shape[0]
+    out = np.empty((S * k, 3))
+    for s in range(S):
+        u1 = swing_frame(q[s, 0], q[s, 1])[0]
+        u2 = swing_frame(q[s, 2], q[s, 3])[0]
+        for j in range(k):
+            for c in range(3):
+                M = A[s, c] + L1 * u1[c]
+                out[s * k + j, c] = (M if roles[j] == 0 else (M + L2 * u2[c] if L2 > 0.0 else np.nan)
+                                     if roles[j] == 1 else A[s, c])
+            if correct:
+                _apparent_centre(out[s * k + j], R, t, radii[roles[j]])
+    return out
+
+
+@njit(**NJ)
+def _apparent_centre(P, R, t, radius):  # pragma: no cover - compiled
+    """In place: the world point (3,) of sphere_image_centre for one sphere centre P."""
+    X = R @ P + t
+    d = math.sqrt(X[0] * X[0] + X[1] * X[1] + X[2] * X[2])
+    rho = math.hypot(X[0], X[1])
+    a = math.asin(min(max(radius / d, 0.0), 1.0))
+    b = math.atan2(rho, X[2])
+    scale = 0.5 * (math.tan(b + a) + math.tan(b - a)) * X[2] / rho if rho > 1e-12 else 1.0
+    X[0] *= scale
+    X[1] *= scale
+    P[:] = R.T @ (X - t)
 
 
 def pixel_rays(cal: CameraCalibration, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

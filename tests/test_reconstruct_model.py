@@ -123,3 +123,18 @@ def test_a_marker_gated_again_and_again_that_another_camera_corroborates_is_used
             pulls.append(np.degrees(np.abs(x_new[2:4]).max()))
         assert max(pulls[:4]) < 1e-12  # gated: the hook (on target) says nothing about the payload
         assert (pulls[4] > 1e-3) == corroborated  # down-weighted, but it pulls (0.0017 deg)
+
+
+def test_measurement_function_kernel_equals_the_numpy_geometry():
+    """MarkerProjector's numba pass = points() + sphere_image_centre + projection, for the layouts."""
+    from pipeline.ukf_model import MarkerProjector
+    cals = [look_at_camera("c0", FRONT), look_at_camera("c1", OBLIQUE)]
+    rng = np.random.default_rng(0)
+    for layout, L2, roles in ((StateLayout(4, False), 0.5, [0, 1, 2]), (StateLayout(4, True), 0.5, [1, 0]),
+                              (StateLayout(2, False, order=2), None, [0, 2])):
+        h = MarkerProjector(cals, layout, 1.0, L2, np.array([0.05, 0.04, 0.02]))
+        sigmas = rng.normal(0.0, 0.2, (2 * layout.n + 1, layout.n))
+        P = h.points(sigmas, A_S)[:, roles, :].reshape(-1, 3)
+        R, t = h.poses[1]
+        expected = cals[1].project(sphere_image_centre(R, t, P, np.tile(h.radii[roles], len(sigmas))))
+        np.testing.assert_allclose(h(sigmas, A_S, 1, np.array(roles)), expected.reshape(len(sigmas), -1), atol=1e-9)
