@@ -101,7 +101,9 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
     setup = FilterSetup(timeline.times, timeline.groups_at, A_nom, h, layout, x0, P0,
                         pixel_noise_guess(rows, len(cameras)), reinit=start_from,
                         wrong_branch=_branch_check(h, calibrations[cameras[0]], A_nom) if len(cameras) == 1 else None)
-    q_angle, c = tune_noise(setup, Q_PIVOT, min(TUNE_EVENTS, len(timeline.times)), BURN_IN_EVENTS)
+    n_tune = min(TUNE_EVENTS, len(timeline.times))
+    # a record shorter than the burn-in keeps two thirds of its events in the likelihood
+    q_angle, c = tune_noise(setup, Q_PIVOT, n_tune, min(BURN_IN_EVENTS, n_tune // 3))
     setup.sigma_px = setup.sigma_px * np.sqrt(c)
     run = run_filter(setup, q_angle * c, Q_PIVOT * c)
     xs, Ps = smooth(run)

@@ -245,12 +245,15 @@ def tune_noise(setup: FilterSetup, q_pivot: float, stop: int, burn_in: int,
     likelihood, in which R and Q share the ML factor c = NIS / dof. Returns (q_angle, c):
     the final pass uses q_angle c, q_pivot c and pixel variances sigma_px^2 c.
     """
+    runs: dict[float, FilterRun] = {}  # the passes made, so the best one is not run again
+
     def objective(log10_q):
-        return run_filter(setup, 10.0**log10_q, q_pivot, stop, burn_in).neg2_profile_loglik()
+        runs[log10_q] = run_filter(setup, 10.0**log10_q, q_pivot, stop, burn_in)
+        return runs[log10_q].neg2_profile_loglik()
 
     res = minimize_scalar(objective, bounds=log10_q_range, method="bounded", options={"xatol": 0.3})
-    best = run_filter(setup, 10.0**res.x, q_pivot, stop, burn_in)
+    best = runs[res.x] if res.x in runs else run_filter(setup, 10.0**res.x, q_pivot, stop, burn_in)
     c = best.nis / best.dof
     log.info("tuned q_angle = %.3g rad^2/s^3, pixel-variance factor %.3g (%d passes over %d events)",
-             10.0**res.x * c, c, res.nfev + 1, stop)
+             10.0**res.x * c, c, len(runs) + (res.x not in runs), stop)
     return 10.0**res.x, c

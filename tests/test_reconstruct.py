@@ -196,3 +196,13 @@ def test_calibration_std_covers_calibration_errors(tmp_path):
                                .to_numpy() ** 2, rtol=1e-9)
     ratio = np.sqrt(np.mean(np.square(std_calib), axis=0) / np.mean(np.square(offsets), axis=0))
     assert np.all((ratio > 0.4) & (ratio < 2.5)), ratio  # 6 draws x 4 angles: a loose band
+
+
+def test_a_record_shorter_than_the_tuning_burn_in_is_reconstructed(tmp_path):
+    """20 frames (fewer than the 30 events the noise tuning skips at the start): angles, no crash."""
+    session = make_session(tmp_path / "s")
+    cals = two_cameras()
+    tracks, truth, _ = synth_tracks(session, cals, SynthConfig(duration_s=0.6, sigma_px=0.3, outlier_rate=0.0))
+    rec = reconstruct_exact(session, tracks, cals)
+    assert len(rec.angles) == len(truth) and np.isfinite(rec.angles[STD_COLS].to_numpy()).all()
+    assert np.abs(angle_errors(rec.angles, truth)).max() < 1.0
