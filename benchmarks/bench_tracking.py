@@ -6,7 +6,8 @@ Writes a synthetic session (two cameras, hook and payload markers of the same co
 cables, Gaussian noise of --noise grey levels per channel; PNG frames, or mp4v videos with
 --video), then times on the same frames (1) reading every frame through pipeline.frames,
 the cameras one after the other and concurrently (one thread each, as the tracker reads
-them), (2) pipeline.track.track_session (cameras concurrent), and (3)
+them), and for PNG also with plain cv2.imread (the reader before pipeline.png_decode),
+(2) pipeline.track.track_session (cameras concurrent), and (3)
 pipeline.reconstruct.reconstruct on the resulting tracks with the session's calibrations;
 prints wall and CPU time, frames per second per camera and the ratio of (2) + (3) to the
 concurrent decode. Also logs /proc/loadavg before and after.
@@ -115,6 +116,11 @@ def _decode(camera, interval_s: float) -> int:
     return sum(f.image is not None for f in open_frames(camera, interval_s))
 
 
+def _decode_opencv(camera) -> int:
+    """Frames read by plain cv2.imread, one after the other (the reader before pipeline.png_decode)."""
+    return sum(cv2.imread(str(p), cv2.IMREAD_UNCHANGED) is not None for p in sorted(camera.source.glob("*.png")))
+
+
 def _timed(fn):
     """(result, wall s, process CPU s) of fn()."""
     w0, c0 = time.perf_counter(), time.process_time()
@@ -150,6 +156,7 @@ def main() -> None:
         n, seq, seq_cpu = _timed(lambda: sum(_decode(c, dt) for c in cams))
         with ThreadPoolExecutor(len(cams)) as pool:
             _, dec, dec_cpu = _timed(lambda: sum(pool.map(lambda c: _decode(c, dt), cams)))
+            opencv = None if args.video else _timed(lambda: sum(pool.map(_decode_opencv, cams)))[1:]
         tracks, track, track_cpu = _timed(lambda: track_session(session, cals))
         _, rec, rec_cpu = _timed(lambda: reconstruct(session, tracks, cals, None,
                                                      {"method": "none", "offset_s": None, "drift_ppm": None}))
@@ -157,14 +164,16 @@ def main() -> None:
         per_cam = n / len(cams)
         ok = (tracks.status == "ok").mean()
         log.info("frames: %d per camera x %d cameras, %d x %d; ok %.1f %%", per_cam, len(cams), *SIZE, 100 * ok)
-        for label, wall, cpu in (("decode, cameras in turn", seq, seq_cpu),
-                                 ("decode, cameras concurrent", dec, dec_cpu),
-                                 ("decode + track (concurrent)", track, track_cpu), ("reconstruct", rec, rec_cpu),
-                                 ("decode + track + reconstruct", track + rec, track_cpu + rec_cpu)):
+        rows = [("decode, cameras in turn", seq, seq_cpu), ("decode, cameras concurrent", dec, dec_cpu)]
+        rows += [("cv2.imread, cameras concurrent", *opencv)] if opencv else []
+        rows += [("decode + track (concurrent)", track, track_cpu), ("reconstruct", rec, rec_cpu),
+                 ("decode + track + reconstruct", track + rec, track_cpu + rec_cpu)]
+        for label, wall, cpu in rows:
             log.info("%-30s %6.2f s wall (%4.0f frames/s per camera), %6.2f s CPU (%.1f ms per camera frame)",
                      label, wall, per_cam / wall, cpu, 1e3 * cpu / n)
-        log.info("ratio (decode + track + reconstruct) / concurrent decode: %.2f; CPU use %.2f cores",
-                 (track + rec) / dec, track_cpu / track)
+        versus_opencv = f" (/ cv2.imread: {(track + rec) / opencv[0]:.2f})" if opencv else ""
+        log.info("ratio (decode + track + reconstruct) / concurrent decode: %.2f%s; CPU use %.2f cores",
+                 (track + rec) / dec, versus_opencv, track_cpu / track)
     finally:
         if args.keep is None:
             shutil.rmtree(folder)
