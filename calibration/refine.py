@@ -41,6 +41,10 @@ CONSISTENT_FACTOR = 5.0  # board poses whose marker RMS is within this many time
 #   sub-pixel biases. On eight 12 s free-swing sessions (benchmarks/bench_honesty.py) good
 #   board poses left 1.5-3.6x the noise, and the refinement, applied four times, made theta1
 #   2-3.6x worse every time; the earlier bad board poses it repaired left 8.2x.
+TRACKER_BIAS_PX = 0.05  # the tracker's sub-pixel biases, which do not shrink with its noise (0.03-0.05 px rms
+#   per track on sea5, benchmarks/diag_track_lag.py): the consistency above is judged against
+#   hypot(noise, bias). On lossless PNG the noise is 0.01-0.02 px, and 5x that alone called
+#   0.11-0.15 px board poses inconsistent; refined, theta1's error went 0.02 -> 0.10 deg.
 MAX_CHANGE = (5.0, 0.3)  # deg, m: a larger change is not trusted; the board calibrations are kept
 MAX_EVALUATIONS = 100  # Gauss-Newton converges in ~10 from the ray-cast start; this bounds a bad case
 
@@ -195,6 +199,23 @@ def _camera_rms(prob: Problem, cals: list[CameraCalibration], q: np.ndarray) -> 
     return np.array(rms), np.array([np.sum((prob.obs_cam == c) & ~inlier) for c in range(len(cals))])
 
 
+def refinement_verdict(rot_deg: np.ndarray, shift_m: np.ndarray, before_px: np.ndarray, sigma_px: np.ndarray,
+                       image_px: np.ndarray) -> tuple[str, str]:
+    """(status, reason) of a refinement from its per-camera (C,) figures: pose change, marker RMS
+    before, tracking noise and largest change of the rig's image. "ok" applies it."""
+    if np.any(rot_deg > MAX_CHANGE[0]) or np.any(shift_m > MAX_CHANGE[1]):
+        return "rejected", (f"pose change up to {rot_deg.max():.2f} deg / {shift_m.max():.3f} m exceeds "
+                            f"{MAX_CHANGE[0]} deg / {MAX_CHANGE[1]} m: tracks or rig keys suspect")
+    if np.all(before_px <= CONSISTENT_FACTOR * np.hypot(sigma_px, TRACKER_BIAS_PX)):
+        return "skipped", ("the board poses already explain the markers: their RMS "
+                           f"({', '.join(f'{b:.3f}' for b in before_px)} px) is within {CONSISTENT_FACTOR:g}x "
+                           f"the tracking noise and the tracker's {TRACKER_BIAS_PX} px biases")
+    if np.all(image_px < MIN_EFFECT_PX):
+        return "skipped", (f"the board poses already agree with the rig: refining would move its "
+                           f"image by at most {image_px.max():.2f} px (< {MIN_EFFECT_PX} px)")
+    return "ok", ""
+
+
 def _result(prob: Problem, calibrations, x: np.ndarray, before: np.ndarray, cost: float) -> RefinementResult:
     """Refined calibrations with their reports; a change beyond MAX_CHANGE keeps the board poses."""
     deltas, q = _unpack(x, prob)
@@ -204,17 +225,7 @@ def _result(prob: Problem, calibrations, x: np.ndarray, before: np.ndarray, cost
     shift = np.array([np.linalg.norm(m.centre_W - b.centre_W) for m, b in zip(moved, prob.base)])
     image = np.linalg.norm(_reprojection(prob, moved, q) - _reprojection(prob, prob.base, q), axis=1)
     image = np.array([image[prob.obs_cam == c].max(initial=0.0) for c in range(len(moved))])
-    status, reason = "ok", ""
-    if np.any(rot > MAX_CHANGE[0]) or np.any(shift > MAX_CHANGE[1]):
-        status, reason = "rejected", (f"pose change up to {rot.max():.2f} deg / {shift.max():.3f} m exceeds "
-                                      f"{MAX_CHANGE[0]} deg / {MAX_CHANGE[1]} m: tracks or rig keys suspect")
-    elif np.all(before <= CONSISTENT_FACTOR * prob.sigma):
-        status, reason = "skipped", ("the board poses already explain the markers: their RMS "
-                                     f"({', '.join(f'{b:.3f}' for b in before)} px) is within {CONSISTENT_FACTOR:g}x "
-                                     "the tracking noise")
-    elif np.all(image < MIN_EFFECT_PX):
-        status, reason = "skipped", (f"the board poses already agree with the rig: refining would move its "
-                                     f"image by at most {image.max():.2f} px (< {MIN_EFFECT_PX} px)")
+    status, reason = refinement_verdict(rot, shift, before, prob.sigma, image)
     if status != "ok":
         _log_unchanged(status, reason)
     common = {"status": status, "reason": reason, "frames_used": len(prob.q0), "cost": cost,

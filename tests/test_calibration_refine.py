@@ -103,6 +103,20 @@ def test_prior_holds_the_gauge_of_true_poses(tmp_path):
         np.testing.assert_array_equal(cal.tvec, true[name].tvec)
 
 
+def test_near_noiseless_tracks_do_not_make_good_board_poses_look_inconsistent():
+    """The verdict on two real cases: lossless PNG frames tracked at 0.011 / 0.018 px, whose good
+    board poses left 0.147 / 0.111 px of the tracker's own biases (refined, theta1 went 0.011 ->
+    0.097 deg), are kept; the bad board pose of an mp4 session, 8x its 0.07 px noise, is refined."""
+    from calibration.refine import refinement_verdict
+    small = np.array([0.29, 0.23]), np.array([0.015, 0.013])
+    status, reason = refinement_verdict(*small, np.array([0.147, 0.111]), np.array([0.011, 0.018]),
+                                        np.array([0.54, 0.28]))
+    assert status == "skipped" and "biases" in reason
+    assert refinement_verdict(*small, np.array([0.57, 0.12]), np.array([0.07, 0.07]), np.array([1.2, 0.4]))[0] == "ok"
+    assert refinement_verdict(np.array([6.0, 0.1]), *small[1:], np.array([0.57, 0.12]), np.array([0.07, 0.07]),
+                              np.array([1.2, 0.4]))[0] == "rejected"
+
+
 def test_a_single_camera_is_skipped(tmp_path):
     session = make_session(tmp_path, cameras=("cam1",))
     true = {"cam1": look_at_camera("cam1", SIDE)}
