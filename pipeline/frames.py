@@ -274,6 +274,29 @@ def _video_reader(path: Path, q: queue.Queue, stop: threading.Event) -> None:
         _put(q, None, stop)
 
 
+# Codecs that compress each frame on its own (FourCCs as FFmpeg reports them, lower case). Any
+# other video codec predicts frames from earlier ones, which makes tracked centres lag the
+# motion (docs/fit.md, "inter-frame video codecs bias the damping").
+INTRA_FRAME_CODECS = frozenset({"mjpg", "mjpa", "mjpb", "jpeg", "ffv1", "png ", "mpng", "hfyu", "ffvh", "utvd",
+                                "ulrg", "ulra", "uly0", "uly2", "apch", "apcn", "apcs", "apco", "ap4h", "avdn",
+                                "raw ", "rgb ", "y800", "grey", "i420", "yv12", "yuy2", "uyvy"})
+
+
+def inter_frame_codec(camera: Camera) -> str | None:
+    """The FourCC of the camera's video codec when it predicts frames from earlier ones (mp4v,
+    H.264, ...), None for frame folders, intra-frame codecs and videos that do not open."""
+    if _source_kind(camera) != "video":
+        return None
+    cap = cv2.VideoCapture(str(camera.source), cv2.CAP_FFMPEG)
+    try:
+        if not cap.isOpened():
+            return None
+        fourcc = (int(cap.get(cv2.CAP_PROP_FOURCC)) & 0xFFFFFFFF).to_bytes(4, "little").decode("latin-1")
+    finally:
+        cap.release()
+    return None if fourcc.lower() in INTRA_FRAME_CODECS or not fourcc.strip("\x00") else fourcc
+
+
 def open_frames(camera: Camera, frame_interval_s: float,
                 image_size: tuple[int, int] | None = None) -> FrameSource:
     """The frames of one camera (see module docstring); DataError when the source is unusable.

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from pipeline.errors import DataError
-from pipeline.frames import frame_index, open_frames
+from pipeline.frames import frame_index, inter_frame_codec, open_frames
 from pipeline.session import Camera
 
 
@@ -118,15 +118,19 @@ def test_unusable_sources_are_data_errors(tmp_path):
         open_frames(Camera(name="c", source=cam.source, timestamps=bad), 0.1)
 
 
-@pytest.mark.parametrize("fourcc, name, subsampled", [("mp4v", "v.mp4", True), ("MJPG", "v.avi", True),
-                                                      ("FFV1", "v.mkv", False)])
-def test_chroma_subsampling_of_video_sources(tmp_path, fourcc, name, subsampled):
-    """4:2:0 video (mp4v, MJPG) has half-resolution colour: the tracker centres by silhouette there."""
+@pytest.mark.parametrize("fourcc, name, subsampled, predicted", [("mp4v", "v.mp4", True, True),
+                                                                 ("MJPG", "v.avi", True, False),
+                                                                 ("FFV1", "v.mkv", False, False)])
+def test_chroma_subsampling_and_frame_prediction_of_video_sources(tmp_path, fourcc, name, subsampled, predicted):
+    """4:2:0 video (mp4v, MJPG) has half-resolution colour: the tracker centres by silhouette there.
+    mp4v predicts frames from earlier ones (its centres lag: the report cautions); MJPG, FFV1 do not."""
     path = tmp_path / name
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), 30, (32, 24), True)
     for img in _frames(3, shape=(24, 32, 3)):
         writer.write(img)
     writer.release()
-    assert open_frames(Camera(name="cam0", source=path, timestamps=None), 0.03).chroma_subsampled is subsampled
+    camera = Camera(name="cam0", source=path, timestamps=None)
+    assert open_frames(camera, 0.03).chroma_subsampled is subsampled
+    assert (inter_frame_codec(camera) is not None) is predicted
     png = _png_camera(tmp_path / "png", _frames(2), [0, 1])
-    assert open_frames(png, 0.03).chroma_subsampled is False
+    assert open_frames(png, 0.03).chroma_subsampled is False and inter_frame_codec(png) is None

@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import base64
+import dataclasses
 import json
 import re
 
+import cv2
+import numpy as np
 import pytest
 
 from fake_results import write_results, write_session
 from pipeline.report import write_report
+from pipeline.report.artifacts import load_results
+from pipeline.report.sections import fit_section
 from pipeline.session import load_session
 
 SECTION_IDS = ("session", "calibration", "tracking", "alignment", "overlay", "fit", "residuals", "swing", "budget")
@@ -70,3 +75,18 @@ def test_missing_artifacts_are_explained(tmp_path):
         assert f"<strong>{what} not available:</strong>" in text
     assert "tracks.csv was not produced" in text
     assert len(re.findall(r'<img src="data:image/png', text)) == 3  # theta1, psi1 overlays + platform
+
+
+def test_damping_caution_for_inter_frame_video_only(report, tmp_path):
+    results, text = report
+    assert 'class="caution"' not in text  # frame folders: nothing to caution about
+    session = load_session(write_session(tmp_path / "s"))
+    res = load_results(results, session)
+    for fourcc, name, cautioned in (("mp4v", "c.mp4", True), ("MJPG", "c.avi", False)):
+        path = tmp_path / name
+        writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), 30, (32, 24), True)
+        for k in range(3):
+            writer.write(np.full((24, 32, 3), 40 * k, np.uint8))
+        writer.release()
+        video = dataclasses.replace(session, cameras=(dataclasses.replace(session.cameras[0], source=path),))
+        assert ("inter-frame video compression" in fit_section(video, res)[2]) is cautioned, fourcc

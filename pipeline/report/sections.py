@@ -9,6 +9,8 @@ import numbers
 import numpy as np
 import pandas as pd
 
+from pipeline.errors import DataError
+from pipeline.frames import inter_frame_codec
 from pipeline.report import figures
 from pipeline.report.artifacts import Results, residuals
 from pipeline.model.metrics import DEFAULT_BAND_FRACTION, DEFAULT_WINDOW_S, settling_time_s, swing_reduction_percent
@@ -189,7 +191,23 @@ def fit_section(session: Session, res: Results):
         body += table(["angle", "measurement offset (°)", "std (1σ)", "prior std (calibration)"], offsets)
     body += ('<p class="note">fit % = 100 · (1 − ‖y − ŷ‖ / ‖y − mean y‖), ŷ the simulation plus the measurement '
              f'offset (the calibration\'s constant error per angle). Std: {res.fit.get("std_method", "–")}.</p>')
-    return "fit", "Fitted parameters and metrics", body
+    return "fit", "Fitted parameters and metrics", body + _codec_caution(session)
+
+
+def _codec_caution(session: Session) -> str:
+    """A caution paragraph when some camera's video predicts frames from earlier ones, else ''."""
+    try:
+        codecs = {c.name: inter_frame_codec(c) for c in session.cameras}
+    except DataError:
+        return ""
+    named = [f"{name} ({html.escape(codec)})" for name, codec in codecs.items() if codec]
+    if not named:
+        return ""
+    return ('<p class="caution">Caution: ' + ", ".join(named) + " recorded with inter-frame video compression. "
+            "Its predicted frames make tracked centres lag the motion by up to a few ms, differently per marker, "
+            "and the fit reads a relative lag of hook and payload as damping: on the sea5 sample the payload's "
+            "in-plane damping came out twice its truth (z +3.4), 1.5 std high from the same scene in FFV1. "
+            "Identify damping from PNG frames or FFV1 / MJPG video (docs/fit.md).</p>")
 
 
 def _bounds(b) -> str:
