@@ -12,6 +12,7 @@ errors, which carry no timing information). See docs/alignment.md.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass, field
 
@@ -21,6 +22,7 @@ from scipy.optimize import least_squares
 from scipy.signal import correlate
 
 from calibration.io import CameraCalibration
+from pipeline.codec_lag import has_picture_types, on_intra_timing, picture_lags, picture_types, track_velocity
 from pipeline.errors import StageError
 from pipeline.model.geometry import ship_to_world
 from pipeline.platform_log import PlatformLog, check_coverage
@@ -63,7 +65,8 @@ class AlignmentResult:
 class _Track:
     """Status-ok samples of one platform-fixed marker in one camera.
 
-    p_S (3,) ship-frame position; t (n,) camera clock (s); uv (n, 2) tracked pixels.
+    p_S (3,) ship-frame position; t (n,) camera clock (s); uv (n, 2) tracked pixels; picture
+    (n,) the video's picture types ("" for PNG frames).
     """
 
     camera: str
@@ -72,6 +75,7 @@ class _Track:
     cal: CameraCalibration
     t: np.ndarray
     uv: np.ndarray
+    picture: np.ndarray
 
     def predict(self, platform_log: PlatformLog, t_platform) -> np.ndarray:
         """Pixels (n, 2) where the log puts this marker at platform times (n,)."""
@@ -106,7 +110,11 @@ def estimate_alignment(session, tracks: pd.DataFrame, calibrations: dict[str, Ca
     coarse = _coarse_offset(platform_tracks, platform_log, cfg.offset_s, cfg.search_s, cfg.drift_ppm)
     # checked at the coarse offset: the refinement moves it by a few ms at most
     covered = check_coverage(platform_log, *span, coarse.offset_s, cfg.drift_ppm, MIN_COVER)
-    result = _refine(_clip_tracks(platform_tracks, covered), platform_log, coarse, cfg.drift_ppm)
+    platform_tracks = _clip_tracks(platform_tracks, covered)
+    result, predicted = _refine(platform_tracks, platform_log, coarse, cfg.drift_ppm)
+    on_intra = _on_intra_timing(platform_tracks, predicted)  # inter-frame video: pivot lag of predicted pictures
+    if on_intra is not None:
+        result, _ = _refine(on_intra, platform_log, coarse, cfg.drift_ppm)
     result.extra.update(covers=covered == span, covered_s=list(covered))
     log.info("alignment: offset %.4f +- %.4f s, drift %.1f +- %.1f ppm, quality %.2f", result.offset_s,
              result.offset_std_s, result.drift_ppm, result.drift_std_ppm, result.quality)
@@ -124,8 +132,9 @@ def _platform_tracks(session, tracks: pd.DataFrame, calibrations) -> list[_Track
     for (camera, marker), group in ok.groupby(["camera", "marker"], sort=True):
         if len(group) >= MIN_SAMPLES:
             group = group.sort_values("t_s")
+            pictures = picture_types(group) if "picture" in group.columns else np.full(len(group), "")
             out.append(_Track(str(camera), str(marker), positions[marker], calibrations[camera],
-                              group["t_s"].to_numpy(float), group[["u_px", "v_px"]].to_numpy(float)))
+                              group["t_s"].to_numpy(float), group[["u_px", "v_px"]].to_numpy(float), pictures))
     if not out:
         raise StageError(f"{session.toml_path}: no pivot or platform marker tracked (status ok, >= {MIN_SAMPLES} "
                          "frames) in a calibrated camera, so the clocks cannot be aligned from the video; "
@@ -138,7 +147,7 @@ def _clip_tracks(tracks: list[_Track], covered: tuple[float, float]) -> list[_Tr
     out = []
     for tr in tracks:
         keep = (tr.t >= covered[0]) & (tr.t <= covered[1])
-        out.append(_Track(tr.camera, tr.marker, tr.p_S, tr.cal, tr.t[keep], tr.uv[keep]))
+        out.append(dataclasses.replace(tr, t=tr.t[keep], uv=tr.uv[keep], picture=tr.picture[keep]))
     return [tr for tr in out if tr.t.size >= MIN_SAMPLES]
 
 
@@ -293,8 +302,38 @@ class _PixelModel:
         return J
 
 
-def _refine(tracks: list[_Track], platform_log: PlatformLog, coarse: _Coarse, drift_ppm: float) -> AlignmentResult:
-    """Robust least squares on the pixel residuals from the coarse offset (soft_l1, x_scale="jac")."""
+def _on_intra_timing(tracks: list[_Track], predicted: np.ndarray) -> list[_Track] | None:
+    """The tracks with their predicted pictures' pixels on the intra pictures' timing
+    (pipeline/codec_lag.py); None when there is no picture lag to take out.
+
+    predicted (N, 2): the fitted pixels of all tracks' samples in order. One pass suffices
+    here: the fit's offset, drift and per-track terms cannot follow single frames, so the
+    intra pictures do not pull it (on sea5 the boom tip lagged 2.7-4.9 ms in v on P pictures).
+    """
+    rows = pd.DataFrame({"cam": np.repeat(np.arange(len(tracks)), [tr.t.size for tr in tracks]), "role": 0,
+                         "t_s": np.concatenate([tr.t for tr in tracks]),
+                         "picture": np.concatenate([tr.picture for tr in tracks]),
+                         "u_px": np.concatenate([tr.uv[:, 0] for tr in tracks]),
+                         "v_px": np.concatenate([tr.uv[:, 1] for tr in tracks])})
+    if not has_picture_types(rows):
+        return None
+    velocity = track_velocity(rows, predicted)
+    lags = [lag for lag in picture_lags(rows, predicted, velocity) if np.any(lag.applied_s != 0.0)]
+    for lag in lags:
+        log.info("alignment: %s/%s, %s pictures lead the intra ones by %+.2f / %+.2f ms (u / v, std %.2f / %.2f "
+                 "ms): taken out", tracks[lag.camera].camera, tracks[lag.camera].marker, lag.picture,
+                 *(1e3 * lag.lead_s), *(1e3 * lag.std_s))
+    if not lags:
+        return None
+    uv = on_intra_timing(rows, velocity, lags)[["u_px", "v_px"]].to_numpy(float)
+    bounds = np.cumsum([0] + [tr.t.size for tr in tracks])
+    return [dataclasses.replace(tr, uv=uv[a:b]) for tr, a, b in zip(tracks, bounds[:-1], bounds[1:])]
+
+
+def _refine(tracks: list[_Track], platform_log: PlatformLog, coarse: _Coarse,
+            drift_ppm: float) -> tuple[AlignmentResult, np.ndarray]:
+    """Robust least squares on the pixel residuals from the coarse offset (soft_l1, x_scale="jac");
+    and the fitted pixels (N, 2) of all tracks' samples in order."""
     model = _PixelModel(tracks, platform_log)
     x0 = np.r_[coarse.offset_s + (1 + drift_ppm * 1e-6) * model.t_mid, drift_ppm,
                np.zeros(model.PER_TRACK * len(tracks))]
@@ -326,7 +365,7 @@ def _refine(tracks: list[_Track], platform_log: PlatformLog, coarse: _Coarse, dr
     }
     return AlignmentResult("auto", float(a - (1.0 + drift * 1e-6) * model.t_mid),
                            float(np.sqrt(grad @ cov[:2, :2] @ grad)), float(drift), float(np.sqrt(cov[1, 1])),
-                           float(r2 * (1.0 - coarse.sidelobe_ratio)), extra)
+                           float(r2 * (1.0 - coarse.sidelobe_ratio)), extra), model.uv + resid
 
 
 def _cluster_covariance(model: _PixelModel, x: np.ndarray, fun: np.ndarray, f_scale: float) -> np.ndarray:

@@ -44,6 +44,7 @@ class Frame:
     t_s: float  # camera clock, middle of exposure
     image: np.ndarray | None  # (H, W) or (H, W, 3), uint8/uint16; None when unreadable
     error: str | None = None
+    picture: str = ""  # a video codec's picture type ("I" intra, "P"/"B" predicted); "" for PNG or unknown
 
 
 def _read_timestamps(path: Path) -> pd.DataFrame:
@@ -174,7 +175,7 @@ class FrameSource:
                 raise DataError(f"camera '{self.camera.name}': {self.camera.source}: no readable frame")
         return self._size
 
-    def _checked(self, counter: int, t_s: float, image, error) -> Frame:
+    def _checked(self, counter: int, t_s: float, image, error, picture: str = "") -> Frame:
         """Enforce one image size per camera; warn about every bad frame."""
         if image is not None:
             size = (image.shape[1], image.shape[0])
@@ -185,7 +186,7 @@ class FrameSource:
                 image = None
         if error is not None:
             log.warning("camera '%s': frame %d: %s", self.camera.name, counter, error)
-        return Frame(counter, t_s, image, error)
+        return Frame(counter, t_s, image, error, picture)
 
     def __iter__(self) -> Iterator[Frame]:
         rows = zip(self.index["frame"].tolist(), self.index["t_s"].tolist())
@@ -218,7 +219,7 @@ class FrameSource:
         try:
             decoded_all = True
             for counter, t in rows:
-                image = q.get() if decoded_all else None
+                image, picture = q.get() if decoded_all else (None, "")
                 if image is None and decoded_all:
                     decoded_all = False
                     log.warning("camera '%s': %s: video ends before frame %d (listed in the index)",
@@ -226,7 +227,7 @@ class FrameSource:
                 if image is None:
                     yield Frame(counter, t, None, "not decoded: video ended early")
                     continue
-                yield self._checked(counter, t, image, None)
+                yield self._checked(counter, t, image, None, picture)
         finally:
             stop.set()
             thread.join()
@@ -262,16 +263,27 @@ def _put(q: queue.Queue, item, stop: threading.Event) -> bool:
 
 
 def _video_reader(path: Path, q: queue.Queue, stop: threading.Event) -> None:
-    """Decode a video sequentially into ``q`` (one thread: a capture is sequential); None ends it."""
+    """Decode a video sequentially into ``q`` as (image, picture type) (one thread: a capture is
+    sequential); (None, "") ends it."""
     cap = _open_video(path)
     try:
         while not stop.is_set():
             ok, image = cap.read()
-            if not ok or not _put(q, image, stop):
+            if not ok or not _put(q, (image, _picture_type(cap)), stop):
                 break
     finally:
         cap.release()
-        _put(q, None, stop)
+        _put(q, (None, ""), stop)
+
+
+def _picture_type(cap: cv2.VideoCapture) -> str:
+    """The last decoded frame's picture type ("I", "P", "B"), "" when the backend does not say."""
+    code = int(cap.get(cv2.CAP_PROP_FRAME_TYPE))
+    return chr(code) if code in _PICTURE_TYPES else ""
+
+
+_PICTURE_TYPES = (ord("I"), ord("P"), ord("B"), ord("S"))  # FFmpeg's av_get_picture_type_char: intra, predicted,
+#                                                            bi-predicted, S(GMC) predicted
 
 
 # Codecs that compress each frame on its own (FourCCs as FFmpeg reports them, lower case). Any

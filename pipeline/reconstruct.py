@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 
 from calibration.io import CameraCalibration
+from pipeline.codec_lag import PictureLag, has_picture_types, on_intra_timing, picture_lags, track_velocity
 from pipeline.errors import StageError
 from pipeline.model.geometry import rig_points
 from pipeline.platform_log import PlatformLog
@@ -105,10 +106,15 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
     # a record shorter than the burn-in keeps two thirds of its events in the likelihood
     q_angle, c = tune_noise(setup, Q_PIVOT, n_tune, min(BURN_IN_EVENTS, n_tune // 3))
     setup.sigma_px = setup.sigma_px * np.sqrt(c)
+    lags = []
+    if has_picture_types(rows):  # inter-frame video: put the predicted pictures on the intra ones' timing
+        timeline, lags = _on_intra_timing(setup, timeline, rows, (q_angle * c, Q_PIVOT * c),
+                                          tracks["frame"].to_numpy(), session, cameras)
     run = run_filter(setup, q_angle * c, Q_PIVOT * c)
     xs, Ps = smooth(run)
     info = {"q_angle_rad2_s3": q_angle * c, "sigma_px": dict(zip(cameras, setup.sigma_px.tolist())),
-            "n_used": run.n_used, "n_gated": run.n_gated, "n_reinit": run.n_reinit, "layout": layout}
+            "n_used": run.n_used, "n_gated": run.n_gated, "n_reinit": run.n_reinit, "layout": layout,
+            "picture_lags": lags}
     log.info("reconstruct: %d marker measurements used, %d gated as outliers, %d restarts; sigma_px %s",
              run.n_used, run.n_gated, run.n_reinit, ", ".join(f"{k} {v:.3f}" for k, v in info["sigma_px"].items()))
     e = timeline.grid_event
@@ -120,6 +126,45 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
         std_calib = calibration_std_of(h, xs[e], A_nom[e], cam_roles, setup.sigma_px, covs)
         log.info("reconstruct: calibration std (rms, deg) %s", np.round(np.degrees(np.sqrt(np.mean(std_calib**2, 0))), 4))
     return _results(timeline, run, xs, Ps, std_calib, A_nom, layout, rig, has_payload, pose, info)
+
+
+LAG_PASSES = 3  # filter passes at most to measure and take out the picture lags
+
+
+def _on_intra_timing(setup: FilterSetup, timeline: Timeline, rows: pd.DataFrame, q: tuple[float, float],
+                     frames: np.ndarray, session: Session, cameras: list[str]) -> tuple[Timeline, list[PictureLag]]:
+    """The timeline with every predicted picture's pixels on the intra pictures' timing
+    (pipeline/codec_lag.py), set into ``setup``; and the lags taken out (none: unchanged).
+
+    Each pass reads the lags off the residuals of a filter and smoother pass and takes them out;
+    the next pass measures what is left. One pass recovers only part of a lag: the state
+    follows the predicted pictures (11 frames in 12) and is pulled towards the intra ones where
+    they fall, which all cameras have on the same frames (a 5 ms payload lag common to both
+    cameras: 2.8 ms found in the first pass). Stops when no lag is left beyond its noise.
+    q: (q_angle, q_pivot); rows: the measurement rows of the timeline.
+    """
+    total: dict[tuple, PictureLag] = {}
+    for _ in range(LAG_PASSES):
+        xs, _ = smooth(run_filter(setup, *q))
+        # build_timeline makes each group of consecutive rows, so the groups' pixels are the rows'
+        predicted = np.concatenate([setup.h(xs[g.event][None], setup.A_nom[g.event], g.cam, g.roles)[0]
+                                    .reshape(-1, 2) for g in timeline.groups])
+        velocity = track_velocity(rows, predicted)
+        lags = [lag for lag in picture_lags(rows, predicted, velocity) if np.any(lag.applied_s != 0.0)]
+        if not lags:
+            break
+        rows = on_intra_timing(rows, velocity, lags)
+        timeline = build_timeline(rows, frames, session.frame_interval_s)
+        setup.groups_at = timeline.groups_at
+        for lag in lags:
+            key = (lag.camera, lag.role, lag.picture)
+            before = total[key].lead_s if key in total else 0.0
+            total[key] = PictureLag(*key, before + lag.applied_s, lag.std_s, lag.n)
+    for lag in total.values():
+        log.info("reconstruct: camera '%s' %s, %s pictures led the intra ones by %+.2f / %+.2f ms (u / v, last "
+                 "pass's std %.2f / %.2f ms, %d frames): taken out", cameras[lag.camera], ROLES[lag.role],
+                 lag.picture, *(1e3 * lag.lead_s), *(1e3 * lag.std_s), lag.n)
+    return timeline, list(total.values())
 
 
 BRANCH_SEPARATION_M = 0.05  # closer branches are within the filter's reach: no check

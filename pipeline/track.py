@@ -36,7 +36,7 @@ from pipeline.track_identify import (MarkerPrior, assign, blob_problem, blob_qua
 
 log = logging.getLogger(__name__)
 
-COLUMNS = ["frame", "t_s", "camera", "marker", "u_px", "v_px", "quality", "status"]
+COLUMNS = ["frame", "t_s", "camera", "marker", "u_px", "v_px", "quality", "status", "picture"]  # picture: extension
 LOST_FRAMES = 5
 MIN_GREY_CONTRAST = 0.04  # of full scale: a small colour blob's grey contrast for its grey centroid
 COARSE_PX = 160_000  # boxes with more pixels are searched downsampled first
@@ -127,7 +127,7 @@ class CameraTracker:
                 results.update(self._process_group(frame, names))
         self._check_cables(results)
         self._update(frame.t_s, results)
-        return [(frame.counter, frame.t_s, self.camera, name, *results[name]) for name in self.priors]
+        return [(frame.counter, frame.t_s, self.camera, name, *results[name], frame.picture) for name in self.priors]
 
     def _process_group(self, frame: Frame, names: list[str]) -> dict[str, tuple]:
         image = frame.image

@@ -39,6 +39,23 @@ def test_auto_recovers_offset_and_drift(tmp_path):
     assert out["residual_px"] == pytest.approx(0.3 * np.sqrt(2), rel=0.3)  # per-sample norm of 2-D 0.3 px noise
 
 
+def test_predicted_pictures_lag_is_taken_out_of_the_offset(tmp_path):
+    """An mp4-like pivot track: its P pictures (11 in 12) show the pivot 4 ms late. Taken as it
+    is, the offset would carry most of that lag; measured against the intra pictures, it does not."""
+    session, tracks, plog = _setup(tmp_path)
+    tracks["picture"] = np.where(tracks["frame"] % 12 == 0, "I", "P")
+    lagged = tracks.copy()
+    for _, rows in tracks.groupby("marker"):  # each marker's rows in time order
+        rate = np.gradient(rows[["u_px", "v_px"]].to_numpy(), rows["t_s"], axis=0)
+        lagged.loc[rows.index, ["u_px", "v_px"]] -= 0.004 * rate * (rows["picture"] == "P").to_numpy()[:, None]
+    cams = {"cam0": synth.camera()}
+    plain = estimate_alignment(session, lagged.drop(columns="picture"), cams, plog)
+    fixed = estimate_alignment(session, lagged, cams, plog)
+    assert plain.offset_s - OFFSET_S < -2.5e-3  # the lag, in the offset
+    assert abs(fixed.offset_s - OFFSET_S) < max(3 * fixed.offset_std_s, 1e-3)
+    assert abs(fixed.drift_ppm - DRIFT_PPM) < 3 * fixed.drift_std_ppm
+
+
 def test_offset_found_far_from_the_search_centre(tmp_path):
     session, tracks, plog = _setup(tmp_path, extra_toml="[alignment]\noffset_s = 15.0\nsearch_s = 14.0\n")
     result = estimate_alignment(session, tracks, {"cam0": synth.camera()}, plog)
