@@ -205,9 +205,9 @@ def _codec_caution(session: Session) -> str:
         return ""
     return ('<p class="caution">Caution: ' + ", ".join(named) + " recorded with inter-frame video compression. "
             "Its predicted frames make tracked centres lag the motion by up to a few ms, differently per marker, "
-            "and the fit reads a relative lag of hook and payload as damping: on the sea5 sample the payload's "
-            "in-plane damping came out twice its truth (z +3.4), 1.5 std high from the same scene in FFV1. "
-            "Identify damping from PNG frames or FFV1 / MJPG video (docs/fit.md).</p>")
+            "and the fit reads a relative lag of hook and payload as damping. The pipeline takes out the lag it "
+            "measures against the intra frames, yet on the sea5 sample the payload's in-plane damping stays "
+            "1.8 std high (3.4 before). Identify damping from PNG frames or FFV1 / MJPG video (docs/fit.md).</p>")
 
 
 def _bounds(b) -> str:
