@@ -106,12 +106,12 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
     # a record shorter than the burn-in keeps two thirds of its events in the likelihood
     q_angle, c = tune_noise(setup, Q_PIVOT, n_tune, min(BURN_IN_EVENTS, n_tune // 3))
     setup.sigma_px = setup.sigma_px * np.sqrt(c)
-    lags = []
     if has_picture_types(rows):  # inter-frame video: put the predicted pictures on the intra ones' timing
-        timeline, lags = _on_intra_timing(setup, timeline, rows, (q_angle * c, Q_PIVOT * c),
-                                          tracks["frame"].to_numpy(), session, cameras)
-    run = run_filter(setup, q_angle * c, Q_PIVOT * c)
-    xs, Ps = smooth(run)
+        timeline, lags, run, (xs, Ps) = _on_intra_timing(setup, timeline, rows, (q_angle * c, Q_PIVOT * c),
+                                                         tracks["frame"].to_numpy(), session, cameras)
+    else:
+        lags, run = [], run_filter(setup, q_angle * c, Q_PIVOT * c)
+        xs, Ps = smooth(run)
     info = {"q_angle_rad2_s3": q_angle * c, "sigma_px": dict(zip(cameras, setup.sigma_px.tolist())),
             "n_used": run.n_used, "n_gated": run.n_gated, "n_reinit": run.n_reinit, "layout": layout,
             "picture_lags": lags}
@@ -132,9 +132,10 @@ LAG_PASSES = 3  # filter passes at most to measure and take out the picture lags
 
 
 def _on_intra_timing(setup: FilterSetup, timeline: Timeline, rows: pd.DataFrame, q: tuple[float, float],
-                     frames: np.ndarray, session: Session, cameras: list[str]) -> tuple[Timeline, list[PictureLag]]:
+                     frames: np.ndarray, session: Session, cameras: list[str]):
     """The timeline with every predicted picture's pixels on the intra pictures' timing
-    (pipeline/codec_lag.py), set into ``setup``; and the lags taken out (none: unchanged).
+    (pipeline/codec_lag.py), set into ``setup``; the lags taken out (none: unchanged); and
+    the filter pass on that timeline with its smoothed (xs, Ps).
 
     Each pass reads the lags off the residuals of a filter and smoother pass and takes them out;
     the next pass measures what is left. One pass recovers only part of a lag: the state
@@ -144,8 +145,11 @@ def _on_intra_timing(setup: FilterSetup, timeline: Timeline, rows: pd.DataFrame,
     q: (q_angle, q_pivot); rows: the measurement rows of the timeline.
     """
     total: dict[tuple, PictureLag] = {}
-    for _ in range(LAG_PASSES):
-        xs, _ = smooth(run_filter(setup, *q))
+    for done in range(LAG_PASSES + 1):
+        run = run_filter(setup, *q)
+        xs, Ps = smooth(run)
+        if done == LAG_PASSES:
+            break
         # build_timeline makes each group of consecutive rows, so the groups' pixels are the rows'
         predicted = np.concatenate([setup.h(xs[g.event][None], setup.A_nom[g.event], g.cam, g.roles)[0]
                                     .reshape(-1, 2) for g in timeline.groups])
@@ -164,7 +168,7 @@ def _on_intra_timing(setup: FilterSetup, timeline: Timeline, rows: pd.DataFrame,
         log.info("reconstruct: camera '%s' %s, %s pictures led the intra ones by %+.2f / %+.2f ms (u / v, last "
                  "pass's std %.2f / %.2f ms, %d frames): taken out", cameras[lag.camera], ROLES[lag.role],
                  lag.picture, *(1e3 * lag.lead_s), *(1e3 * lag.std_s), lag.n)
-    return timeline, list(total.values())
+    return timeline, list(total.values()), run, (xs, Ps)
 
 
 BRANCH_SEPARATION_M = 0.05  # closer branches are within the filter's reach: no check
