@@ -120,8 +120,9 @@ def main() -> None:
         angles = reconstruct(session, variant(data, kind, rng), cals, plog, alignment, calibration_std=False)
         p = fit_session(session, angles.aligned, plog, alignment).to_json()["parameters"]
         cells = [p[f"rig.damping.{a}_n_m_s"] for a in ANGLES]
-        print(f"{kind:14s} " + "  ".join(f"{a} {c['value']:.3f} ± {c['std']:.3f} (z {(c['value'] - d) / c['std']:+.1f})"
-                                         for a, c, d in zip(ANGLES, cells, true_damping)))
+        z = [(c["value"] - d) / c["std"] for c, d in zip(cells, true_damping)]
+        print(f"{kind:14s} " + "  ".join(f"{a} {c['value']:.3f} ± {c['std']:.3f} (z {zi:+.1f})"
+                                         for a, c, zi in zip(ANGLES, cells, z)))
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ from scipy.optimize import least_squares
 from scipy.signal import correlate
 
 from calibration.io import CameraCalibration
-from pipeline.codec_lag import has_picture_types, on_intra_timing, picture_lags, picture_types, track_velocity
+from pipeline.codec_lag import has_picture_types, lags_to_take_out, on_intra_timing, picture_types
 from pipeline.errors import StageError
 from pipeline.model.geometry import ship_to_world
 from pipeline.platform_log import PlatformLog, check_coverage
@@ -317,8 +317,7 @@ def _on_intra_timing(tracks: list[_Track], predicted: np.ndarray) -> list[_Track
                          "v_px": np.concatenate([tr.uv[:, 1] for tr in tracks])})
     if not has_picture_types(rows):
         return None
-    velocity = track_velocity(rows, predicted)
-    lags = [lag for lag in picture_lags(rows, predicted, velocity) if np.any(lag.applied_s != 0.0)]
+    lags, velocity = lags_to_take_out(rows, predicted)
     for lag in lags:
         log.info("alignment: %s/%s, %s pictures lead the intra ones by %+.2f / %+.2f ms (u / v, std %.2f / %.2f "
                  "ms): taken out", tracks[lag.camera].camera, tracks[lag.camera].marker, lag.picture,

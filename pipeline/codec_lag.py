@@ -15,8 +15,8 @@ can be measured from the data: after a first filter and smoother pass, each trac
 per picture type and a constant, per camera, marker and axis. The lead of each predicted
 picture type relative to the intra pictures, tau_type - tau_I, is then taken out of that
 type's pixels (minus tau times the velocity, tau shrunk by its noise), which puts every
-picture on the intra pictures' timing, and the filter runs again. What is left is the intra pictures' own lag, common to a
-track's frames and within 0.3 ms on the sample.
+picture on the intra pictures' timing, and the filter runs again. What is left is the intra
+pictures' own lag, common to a track's frames and within 0.3 ms on the sample.
 """
 
 from __future__ import annotations
@@ -97,6 +97,14 @@ def picture_lags(rows: pd.DataFrame, predicted: np.ndarray, velocity: np.ndarray
             std = np.array([f[1][j] for f in fits])
             lags.append(PictureLag(int(cam), int(role), p, lead, std, int(np.sum(picture[idx] == p))))
     return lags
+
+
+def lags_to_take_out(rows: pd.DataFrame, predicted: np.ndarray) -> tuple[list[PictureLag], np.ndarray]:
+    """The picture lags of :func:`picture_lags` that move something once shrunk by their noise,
+    and the velocity (R, 2) px/s of the predicted pixels (R, 2) they were measured with."""
+    velocity = track_velocity(rows, predicted)
+    lags = [lag for lag in picture_lags(rows, predicted, velocity) if np.any(lag.applied_s != 0.0)]
+    return lags, velocity
 
 
 def _slopes(r: np.ndarray, v: np.ndarray, picture: np.ndarray, types: list[str]) -> tuple[np.ndarray, np.ndarray]:

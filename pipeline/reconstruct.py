@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 
 from calibration.io import CameraCalibration
-from pipeline.codec_lag import PictureLag, has_picture_types, on_intra_timing, picture_lags, track_velocity
+from pipeline.codec_lag import PictureLag, has_picture_types, lags_to_take_out, on_intra_timing
 from pipeline.errors import StageError
 from pipeline.model.geometry import rig_points
 from pipeline.platform_log import PlatformLog
@@ -153,8 +153,7 @@ def _on_intra_timing(setup: FilterSetup, timeline: Timeline, rows: pd.DataFrame,
         # build_timeline makes each group of consecutive rows, so the groups' pixels are the rows'
         predicted = np.concatenate([setup.h(xs[g.event][None], setup.A_nom[g.event], g.cam, g.roles)[0]
                                     .reshape(-1, 2) for g in timeline.groups])
-        velocity = track_velocity(rows, predicted)
-        lags = [lag for lag in picture_lags(rows, predicted, velocity) if np.any(lag.applied_s != 0.0)]
+        lags, velocity = lags_to_take_out(rows, predicted)
         if not lags:
             break
         rows = on_intra_timing(rows, velocity, lags)
