@@ -18,6 +18,7 @@ import logging
 import math
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import cv2
@@ -231,13 +232,30 @@ def track_session(session: Session, calibrations: dict[str, CameraCalibration],
         if camera.name not in calibrations:
             raise DataError(f"camera '{camera.name}': no calibration given to the tracker")
     jobs = [(camera, calibrations[camera.name], i) for i, camera in enumerate(session.cameras)]
-    if concurrent and len(jobs) > 1:
-        with ThreadPoolExecutor(max_workers=len(jobs), thread_name_prefix="track") as pool:
-            parts = list(pool.map(lambda job: track_camera(session, *job), jobs))
-    else:
-        parts = [track_camera(session, *job) for job in jobs]
+    with _opencv_serial():
+        if concurrent and len(jobs) > 1:
+            with ThreadPoolExecutor(max_workers=len(jobs), thread_name_prefix="track") as pool:
+                parts = list(pool.map(lambda job: track_camera(session, *job), jobs))
+        else:
+            parts = [track_camera(session, *job) for job in jobs]
     for (camera, _, _), part in zip(jobs, parts):
         counts = part["status"].value_counts().to_dict()
         log.info("camera '%s': %s", camera.name, ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
     tracks = pd.concat(parts, ignore_index=True)
     return tracks.astype({"frame": np.int64, "t_s": float, "u_px": float, "v_px": float, "quality": float})
+
+
+@contextmanager
+def _opencv_serial():
+    """OpenCV's own worker threads off while the stage's threads (decoders and trackers) share the cores.
+
+    On the small search boxes its parallel loops (connected components, dilation, resizing)
+    cost more than they save and their workers spin on the cores the decoders need: tracking
+    took 1.24 ms of CPU per 960x720 frame with them, 0.68 ms without (same rows).
+    """
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(threads)

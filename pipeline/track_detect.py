@@ -20,6 +20,7 @@ resolution and its edge moves with the background's brightness; see docs/trackin
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -97,37 +98,110 @@ def bright_score(roi: np.ndarray) -> np.ndarray:
 
 
 def find_blobs(score: np.ndarray, offset: tuple[int, int] = (0, 0), min_area: float = 3.0) -> list[Blob]:
-    """Blobs of ``score`` (h, w) above THRESHOLD, centres shifted by offset (x0, y0) px."""
-    mask = (score > THRESHOLD).astype(np.uint8)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    # The blob's edge pixels (partly covered, below the cut) join it, one pixel around its core.
-    labels = cv2.dilate(labels.astype(np.float32), np.ones((3, 3), np.uint8)).astype(np.int32)
-    weights = np.minimum(score * np.float32(1.0 / SATURATION), 1.0)
-    blobs = []
-    for k in range(1, n):
-        if stats[k, cv2.CC_STAT_AREA] < min_area:
-            continue
-        x0, y0 = max(stats[k, cv2.CC_STAT_LEFT] - 1, 0), max(stats[k, cv2.CC_STAT_TOP] - 1, 0)
-        x1 = stats[k, cv2.CC_STAT_LEFT] + stats[k, cv2.CC_STAT_WIDTH] + 1
-        y1 = stats[k, cv2.CC_STAT_TOP] + stats[k, cv2.CC_STAT_HEIGHT] + 1
-        sub = labels[y0:y1, x0:x1] == k
-        blobs.append(_blob(weights[y0:y1, x0:x1] * sub, score[y0:y1, x0:x1] * sub, x0 + offset[0],
-                           y0 + offset[1]))
-    return blobs
+    """Blobs of ``score`` (h, w) above THRESHOLD, centres shifted by offset (x0, y0) px.
+
+    A blob is an 8-connected component of the pixels above THRESHOLD (its core, whose
+    pixel count must reach min_area) grown by one pixel all round, so that its partly
+    covered edge pixels join it; a pixel next to two cores joins the later one in raster
+    order. Its centre is the centroid weighted by min(score / SATURATION, 1), its
+    elongation from the weighted second moments plus each pixel's own variance (1/12),
+    its score the mean score of its core. One nogil numba pass (:func:`_blob_moments`),
+    so the cameras' trackers run in parallel.
+    """
+    stats = _blob_moments(np.ascontiguousarray(score, np.float32), np.float32(THRESHOLD),
+                          np.float32(1.0 / SATURATION))
+    return [Blob(u=offset[0] + cx, v=offset[1] + cy, area=total, elongation=elongation, score=mean_score)
+            for core_px, total, cx, cy, elongation, mean_score in stats.tolist() if core_px >= min_area]
 
 
-def _blob(weights: np.ndarray, score: np.ndarray, x0: int, y0: int) -> Blob:
-    """Weighted centroid and second moments of one blob; weights, score (h, w), 0 outside it."""
-    ys, xs = np.nonzero(weights)
-    w = weights[ys, xs].astype(float)
-    total = w.sum()
-    cx, cy = (w * xs).sum() / total, (w * ys).sum() / total
-    dx, dy = xs - cx, ys - cy
-    cov = np.array([[(w * dx * dx).sum(), (w * dx * dy).sum()], [(w * dx * dy).sum(), (w * dy * dy).sum()]])
-    ev = np.linalg.eigvalsh(cov / total + np.eye(2) / 12.0)  # + pixel's own variance
-    core = score[ys, xs] > THRESHOLD
-    return Blob(u=x0 + cx, v=y0 + cy, area=float(total), elongation=float(np.sqrt(ev[1] / ev[0])),
-                score=float(score[ys, xs][core].mean()))
+@njit(nogil=True, cache=True)
+def _blob_moments(score, threshold, inv_saturation):  # pragma: no cover - compiled
+    """Per blob, in raster order of its first core pixel: (core px, total weight, cx, cy, elongation,
+    mean core score), an (n, 6) float64 array; see find_blobs."""
+    h, w = score.shape
+    labels = _core_labels(score, threshold)
+    n = labels.max()
+    sums = np.zeros((n + 1, 8))  # per label: w, w x, w y, w x x, w x y, w y y, core px, core score
+    for i in range(h):
+        for j in range(w):
+            s = score[i, j]
+            if s <= 0.0:  # no weight: most of a search box
+                continue
+            k = 0  # the largest label within one pixel: the 3x3 dilation of the labels
+            for a in range(max(i - 1, 0), min(i + 2, h)):
+                for b in range(max(j - 1, 0), min(j + 2, w)):
+                    k = max(k, labels[a, b])
+            if k == 0:
+                continue
+            wt = min(s * inv_saturation, np.float32(1.0))
+            acc = sums[k]
+            acc[0] += wt
+            acc[1] += wt * j
+            acc[2] += wt * i
+            acc[3] += wt * j * j
+            acc[4] += wt * j * i
+            acc[5] += wt * i * i
+            if labels[i, j] > 0:
+                acc[6] += 1.0
+                acc[7] += s
+    out = np.empty((n, 6))
+    for k in range(1, n + 1):
+        t, sx, sy, sxx, sxy, syy, core, core_sum = sums[k]
+        cx, cy = sx / t, sy / t
+        # central second moments per unit weight, + a pixel's own variance 1/12 on the diagonal
+        vxx, vxy, vyy = sxx / t - cx * cx + 1.0 / 12.0, sxy / t - cx * cy, syy / t - cy * cy + 1.0 / 12.0
+        half_gap = math.sqrt(0.25 * (vxx - vyy) ** 2 + vxy * vxy)
+        mean = 0.5 * (vxx + vyy)
+        out[k - 1] = (core, t, cx, cy, math.sqrt((mean + half_gap) / (mean - half_gap)), core_sum / core)
+    return out
+
+
+@njit(nogil=True, cache=True)
+def _core_labels(score, threshold):  # pragma: no cover - compiled
+    """Labels (h, w) int64 of the 8-connected components of score > threshold, 1..n in raster
+    order of each component's first pixel, 0 elsewhere (two passes with union-find)."""
+    h, w = score.shape
+    labels = np.zeros((h, w), np.int64)
+    parent = np.zeros(h * ((w + 1) // 2) + 2, np.int64)  # a new label needs an unset left neighbour
+    count = 0
+    for i in range(h):
+        for j in range(w):
+            if score[i, j] <= threshold:
+                continue
+            root = 0
+            for a, b in ((i - 1, j - 1), (i - 1, j), (i - 1, j + 1), (i, j - 1)):  # the neighbours seen
+                if 0 <= a and 0 <= b < w and labels[a, b] > 0:
+                    other = _find(parent, labels[a, b])
+                    if root == 0:
+                        root = other
+                    elif other != root:
+                        root, other = min(root, other), max(root, other)
+                        parent[other] = root
+            if root == 0:
+                count += 1
+                parent[count] = count
+                root = count
+            labels[i, j] = root
+    final = np.zeros(count + 1, np.int64)
+    n = 0
+    for i in range(h):
+        for j in range(w):
+            if labels[i, j] > 0:
+                root = _find(parent, labels[i, j])
+                if final[root] == 0:
+                    n += 1
+                    final[root] = n
+                labels[i, j] = final[root]
+    return labels
+
+
+@njit(nogil=True, cache=True)
+def _find(parent, k):  # pragma: no cover - compiled
+    """The root of provisional label k, halving the path on the way."""
+    while parent[k] != k:
+        parent[k] = parent[parent[k]]
+        k = parent[k]
+    return k
 
 
 def crop(image: np.ndarray, box: tuple[int, int, int, int]) -> tuple[np.ndarray, tuple[int, int]]:

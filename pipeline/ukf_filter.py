@@ -1,22 +1,26 @@
 """A vectorized unscented Kalman filter with innovation gating, its RTS smoother, and Q tuning.
 
 filterpy's ``UnscentedKalmanFilter`` calls hx once per sigma point (~400 us a step); here
-the same textbook steps use filterpy's ``MerweScaledSigmaPoints`` and
-``unscented_transform`` with an hx that takes all sigma points at once (one
-``cv2.projectPoints`` call per camera frame). The process model is linear (constant
-velocity), so its unscented transform is exactly x = F x, P = F P F' + Q, and the
-unscented RTS smoother reduces to the linear one: filterpy's ``rts_smoother`` with a
-per-step F and Q (one per time step dt).
+the same textbook steps use the weights of filterpy's ``MerweScaledSigmaPoints`` with an
+hx that takes all sigma points at once (one ``cv2.projectPoints`` call per camera frame),
+and the sigma points, filterpy's ``unscented_transform``, the cross covariance and the gain
+in numba kernels (as numpy steps they cost ten small calls, 0.1 ms, per update; a test
+checks the update against filterpy's ``UnscentedKalmanFilter.update``). The process model
+is linear (constant velocity), so its unscented transform is exactly x = F x,
+P = F P F' + Q, and the unscented RTS smoother reduces to the linear one: filterpy's
+``rts_smoother`` with a per-step F and Q (one per time step dt).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from filterpy.kalman import MerweScaledSigmaPoints, rts_smoother, unscented_transform
+from filterpy.kalman import MerweScaledSigmaPoints, rts_smoother
+from numba import njit
 from scipy.optimize import minimize_scalar
 
 from pipeline.ukf_model import StateLayout, process_noise, transition
@@ -64,9 +68,9 @@ class FilterSetup:
 
     def __post_init__(self):
         n = self.layout.n
-        # alpha = 1, kappa = 0: sigma points at sqrt(n) sigma, no negative mean weight
-        self.points = MerweScaledSigmaPoints(n, alpha=1.0, beta=2.0, kappa=0.0,
-                                             sqrt_method=lambda A: np.linalg.cholesky(A).T)
+        # alpha = 1, kappa = 0: sigma points at sqrt(n) sigma, no negative mean weight; the
+        # weights Wm, Wc are filterpy's, the points themselves come from _sigma_points
+        self.points = MerweScaledSigmaPoints(n, alpha=1.0, beta=2.0, kappa=0.0)
 
 
 @dataclass
@@ -156,13 +160,11 @@ def _transition_cache(layout: StateLayout, q_angle: float, q_pivot: float):
 def _update(setup: FilterSetup, x, P, g: Group, run: FilterRun, score: bool):
     """Unscented update with one camera frame's markers; gated markers are dropped (see PERSISTENT_GATED)."""
     pts = setup.points
-    sigmas = _sigma_points(pts, x, P)  # (2n+1, n)
+    sigmas = _sigma_points(x, P, pts.alpha**2 * (pts.n + pts.kappa))  # (2n+1, n)
     Z = setup.h(sigmas, setup.A_nom[g.event], g.cam, g.roles)  # (2n+1, 2k)
-    R = setup.sigma_px[g.cam] ** 2 * np.eye(Z.shape[1])
-    zp, S = unscented_transform(Z, pts.Wm, pts.Wc, R)  # zp = sum Wm Z_i; S = sum Wc dZ dZ' + R
-    Pxz = (sigmas - x).T @ (pts.Wc[:, None] * (Z - zp))  # Pxz = sum Wc (X_i - x)(Z_i - zp)'
-    y = g.z - zp  # innovation
-    d2, logdet2 = _marker_mahalanobis(y, S)
+    r_var = float(setup.sigma_px[g.cam]) ** 2  # R = r_var I
+    S, Pxz, y, d2, logdet2 = _innovation(sigmas, np.ascontiguousarray(Z, float), pts.Wm, pts.Wc, r_var,
+                                         np.asarray(g.z, float))
     ok = d2 <= setup.gate_chi2
     run.accepted[g.index] = ok
     run.n_gated += int((~ok).sum())
@@ -183,23 +185,74 @@ def _update(setup: FilterSetup, x, P, g: Group, run: FilterRun, score: bool):
     run.last_accepted.update({(g.cam, int(r)): now for r in g.roles[ok]})
     if not use.any():
         return x, P
-    keep = np.repeat(use, 2)
-    inflate = np.repeat(np.maximum(d2[use] / setup.gate_chi2, 1.0), 2)
-    S, Pxz, y = S[np.ix_(keep, keep)], Pxz[:, keep], y[keep]
-    S = S + np.diag(np.diag(R)[keep] * (inflate - 1.0))  # S = Pzz + R_eff
-    K = np.linalg.solve(S, Pxz.T).T  # K = Pxz S^-1
-    x = x + K @ y  # x = x + K y
-    P = P - K @ S @ K.T  # P = P - K S K'
-    return x, 0.5 * (P + P.T)
+    extra_var = r_var * (np.maximum(d2 / setup.gate_chi2, 1.0) - 1.0)  # (k,) per marker: R_eff = R + extra
+    return _gain_update(x, P, S, Pxz, y, np.flatnonzero(use), extra_var)
 
 
-def _sigma_points(pts: MerweScaledSigmaPoints, x: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """pts.sigma_points(x, P) without its Python loop over rows (a sixth of an update): (2n+1, n).
+@njit(nogil=True, cache=True)
+def _sigma_points(x, P, scale):  # pragma: no cover - compiled
+    """MerweScaledSigmaPoints.sigma_points(x (n,), P (n, n)) with sqrt = Cholesky: (2n+1, n).
 
-    U = sqrt((lambda + n) P), lambda + n = alpha^2 (n + kappa); rows x, x + U_k, x - U_k.
+    scale = lambda + n = alpha^2 (n + kappa); L = chol(scale P); rows x, x + L[:, k], x - L[:, k].
     """
-    U = pts.sqrt(pts.alpha**2 * (pts.n + pts.kappa) * P)
-    return np.vstack([x, x + U, x - U])
+    n = x.shape[0]
+    L = np.linalg.cholesky(scale * P)
+    sigmas = np.empty((2 * n + 1, n))
+    sigmas[0] = x
+    for k in range(n):
+        sigmas[1 + k] = x + L[:, k]
+        sigmas[1 + n + k] = x - L[:, k]
+    return sigmas
+
+
+@njit(nogil=True, cache=True)
+def _innovation(sigmas, Z, Wm, Wc, r_var, z):  # pragma: no cover - compiled
+    """The unscented measurement step for sigmas (S, n) (row 0 the prior mean x) and Z = h(sigmas) (S, 2k).
+
+    zp = sum Wm Z_i; S = sum Wc (Z_i - zp)(Z_i - zp)' + r_var I (filterpy's unscented_transform);
+    Pxz = sum Wc (X_i - x)(Z_i - zp)'; y = z - zp. Returns S (2k, 2k), Pxz (n, 2k), y (2k,)
+    and per marker, from its 2x2 block S_jj: d2 = y_j' S_jj^-1 y_j and log det S_jj, each (k,).
+    """
+    zp = Wm @ Z
+    dZ = Z - zp
+    wdZ = dZ * Wc.reshape(-1, 1)
+    S = dZ.T @ wdZ
+    for i in range(S.shape[0]):
+        S[i, i] += r_var
+    Pxz = (sigmas - sigmas[0]).T @ wdZ
+    y = z - zp
+    k = y.shape[0] // 2
+    d2, logdet = np.empty(k), np.empty(k)
+    for j in range(k):
+        a, b, c = S[2 * j, 2 * j], S[2 * j, 2 * j + 1], S[2 * j + 1, 2 * j + 1]
+        det = a * c - b * b
+        u, v = y[2 * j], y[2 * j + 1]
+        d2[j] = (c * u * u - 2.0 * b * u * v + a * v * v) / det
+        logdet[j] = math.log(det)
+    return S, Pxz, y, d2, logdet
+
+
+@njit(nogil=True, cache=True)
+def _gain_update(x, P, S, Pxz, y, used, extra_var):  # pragma: no cover - compiled
+    """Kalman update of x (n,), P (n, n) with the markers ``used`` (m,) (indices into the k).
+
+    On the used markers' rows: S_eff = S + diag(extra_var) (the down-weighted ones);
+    K = Pxz S_eff^-1; x = x + K y; P = P - K S_eff K', symmetrized.
+    """
+    m = used.shape[0]
+    rows = np.empty(2 * m, np.int64)
+    for i in range(m):
+        rows[2 * i], rows[2 * i + 1] = 2 * used[i], 2 * used[i] + 1
+    S_eff = np.empty((2 * m, 2 * m))
+    for i in range(2 * m):
+        for j in range(2 * m):
+            S_eff[i, j] = S[rows[i], rows[j]]
+        S_eff[i, i] += extra_var[rows[i] // 2]
+    Pxz_u = np.ascontiguousarray(Pxz[:, rows])
+    K = np.linalg.solve(S_eff, Pxz_u.T).T  # K = Pxz S^-1 (S symmetric)
+    x_new = x + K @ y[rows]
+    P_new = P - K @ S_eff @ K.T
+    return x_new, 0.5 * (P_new + P_new.T)
 
 
 def _gated_streaks(run: FilterRun, g: Group, ok: np.ndarray) -> np.ndarray:
@@ -214,17 +267,6 @@ def _seen_elsewhere(run: FilterRun, g: Group, now: float) -> np.ndarray:
     """(k,) bool: another camera's frame passed the gate with this role within CORROBORATION_S."""
     return np.array([any(c != g.cam and role == r and now - t <= CORROBORATION_S
                          for (c, role), t in run.last_accepted.items()) for r in g.roles.tolist()])
-
-
-def _marker_mahalanobis(y: np.ndarray, S: np.ndarray):
-    """Per-marker d^2 = y_j' S_jj^-1 y_j and log det S_jj over the 2x2 blocks: (2k,), (2k, 2k) -> (k,), (k,)."""
-    k = len(y) // 2
-    j = np.arange(k)
-    Sb = S.reshape(k, 2, k, 2)[j, :, j, :]  # (k, 2, 2)
-    yb = y.reshape(k, 2)
-    det = Sb[:, 0, 0] * Sb[:, 1, 1] - Sb[:, 0, 1] * Sb[:, 1, 0]
-    d2 = (Sb[:, 1, 1] * yb[:, 0] ** 2 - 2 * Sb[:, 0, 1] * yb[:, 0] * yb[:, 1] + Sb[:, 0, 0] * yb[:, 1] ** 2) / det
-    return d2, np.log(det)
 
 
 def smooth(run: FilterRun) -> tuple[np.ndarray, np.ndarray]:

@@ -179,16 +179,20 @@ def _apparent_marker_points(q, A, L1, L2, roles, radii, R, t, correct):  # pragm
 
 @njit(**NJ)
 def _apparent_centre(P, R, t, radius):  # pragma: no cover - compiled
-    """In place: the world point (3,) of sphere_image_centre for one sphere centre P."""
-    X = R @ P + t
-    d = math.sqrt(X[0] * X[0] + X[1] * X[1] + X[2] * X[2])
-    rho = math.hypot(X[0], X[1])
-    a = math.asin(min(max(radius / d, 0.0), 1.0))
-    b = math.atan2(rho, X[2])
-    scale = 0.5 * (math.tan(b + a) + math.tan(b - a)) * X[2] / rho if rho > 1e-12 else 1.0
-    X[0] *= scale
-    X[1] *= scale
-    P[:] = R.T @ (X - t)
+    """In place: the world point (3,) of sphere_image_centre for one sphere centre P.
+
+    Written out in scalars: small-matrix products allocate inside numba (half its time).
+    """
+    x = R[0, 0] * P[0] + R[0, 1] * P[1] + R[0, 2] * P[2] + t[0]
+    y = R[1, 0] * P[0] + R[1, 1] * P[1] + R[1, 2] * P[2] + t[1]
+    z = R[2, 0] * P[0] + R[2, 1] * P[1] + R[2, 2] * P[2] + t[2]
+    rho = math.hypot(x, y)
+    a = math.asin(min(max(radius / math.sqrt(rho * rho + z * z), 0.0), 1.0))
+    b = math.atan2(rho, z)
+    scale = 0.5 * (math.tan(b + a) + math.tan(b - a)) * z / rho if rho > 1e-12 else 1.0
+    x, y, z = x * scale - t[0], y * scale - t[1], z - t[2]
+    for c in range(3):  # R^T (X - t)
+        P[c] = R[0, c] * x + R[1, c] * y + R[2, c] * z
 
 
 def pixel_rays(cal: CameraCalibration, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -127,3 +127,54 @@ def test_colour_score_is_one_on_the_marker_zero_on_grey_and_shading_invariant():
     big = np.zeros((4, 7, 3), np.uint8)
     big[1:3, 2:5] = roi
     assert np.array_equal(color_score(big[1:3, 2:5], direction, rel), score)
+
+
+def _reference_blobs(score, min_area):
+    """The blob finder as first written with OpenCV (connected components, a 3x3 dilation of
+    the labels, numpy moments): find_blobs must give the same blobs. Wu's labelling numbers
+    the components in raster order, so a pixel next to two cores goes to the same one."""
+    import cv2
+    from pipeline.track_detect import SATURATION, THRESHOLD
+    n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
+        (score > THRESHOLD).astype(np.uint8), 8, cv2.CV_32S, cv2.CCL_WU)
+    labels = cv2.dilate(labels.astype(np.float32), np.ones((3, 3), np.uint8)).astype(np.int32)
+    weights = np.minimum(score * np.float32(1.0 / SATURATION), 1.0).astype(float)
+    out = []
+    for k in range(1, n):
+        if stats[k, cv2.CC_STAT_AREA] < min_area:
+            continue
+        ys, xs = np.nonzero((labels == k) & (weights > 0))
+        w = weights[ys, xs]
+        cx, cy = (w * xs).sum() / w.sum(), (w * ys).sum() / w.sum()
+        cov = np.cov(np.stack([xs, ys]), aweights=w, bias=True) + np.eye(2) / 12.0
+        ev = np.linalg.eigvalsh(cov)
+        core = score[ys, xs] > THRESHOLD
+        out.append((cx, cy, w.sum(), np.sqrt(ev[1] / ev[0]), score[ys, xs][core].astype(float).mean()))
+    return sorted(out)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_blob_finder_equals_the_opencv_connected_components_reference(seed):
+    """Discs, thin stripes, blobs touching the border and one-pixel gaps between blobs, on noise."""
+    from pipeline.track_detect import find_blobs
+    rng = np.random.default_rng(seed)
+    h, w = rng.integers(20, 120, 2)
+    yy, xx = np.mgrid[0:h, 0:w]
+    score = np.clip(rng.normal(0.2, 0.25, (h, w)), 0, 1)
+    for _ in range(rng.integers(1, 6)):
+        cx, cy, r = rng.uniform(-5, w + 5), rng.uniform(-5, h + 5), rng.uniform(1, 12)
+        score = np.maximum(score, np.clip(r + 0.5 - np.hypot(xx - cx, yy - cy), 0, 1))
+    score[:, int(w * 0.6)] = 0.9  # a stripe: elongated
+    score = score.astype(np.float32)
+    ours = sorted((b.u - 7, b.v - 3, b.area, b.elongation, b.score) for b in find_blobs(score, (7, 3), 3.0))
+    ref = _reference_blobs(score, 3.0)
+    assert len(ours) == len(ref) > 0
+    np.testing.assert_allclose(np.array(ours), np.array(ref), rtol=1e-9, atol=1e-9)
+
+
+def test_blob_finder_on_empty_and_full_scores():
+    from pipeline.track_detect import find_blobs
+    assert find_blobs(np.zeros((10, 12), np.float32)) == []
+    (blob,) = find_blobs(np.ones((9, 11), np.float32), (2, 1))
+    assert (blob.u, blob.v, blob.area, blob.score) == (7.0, 5.0, 99.0, 1.0)
+    assert blob.elongation == pytest.approx(11 / 9)  # sqrt((120 + 1) / (80 + 1)): (n^2 - 1) / 12 + 1 / 12 per axis
