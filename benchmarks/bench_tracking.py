@@ -10,7 +10,9 @@ them), and for PNG also with plain cv2.imread (the reader before pipeline.png_de
 (2) pipeline.track.track_session (cameras concurrent), and (3)
 pipeline.reconstruct.reconstruct on the resulting tracks with the session's calibrations;
 prints wall and CPU time, frames per second per camera and the ratio of (2) + (3) to the
-concurrent decode. Also logs /proc/loadavg before and after.
+concurrent decode. The tracker's and the filter's numba kernels are loaded from their cache
+before (a warm-up on the first 40 frames, timed and printed apart, as the decoder's are loaded
+by the first decode run). Also logs /proc/loadavg before and after.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -34,7 +37,7 @@ from pipeline.frames import open_frames  # noqa: E402
 from pipeline.model.geometry import rig_points  # noqa: E402
 from pipeline.session import load_session  # noqa: E402
 from pipeline.reconstruct import reconstruct  # noqa: E402
-from pipeline.track import track_session  # noqa: E402
+from pipeline.track import COLUMNS, CameraTracker, track_session  # noqa: E402
 
 log = logging.getLogger("bench_tracking")
 SIZE = (960, 720)
@@ -121,6 +124,17 @@ def _decode_opencv(camera) -> int:
     return sum(cv2.imread(str(p), cv2.IMREAD_UNCHANGED) is not None for p in sorted(camera.source.glob("*.png")))
 
 
+def _warm_up(session, cals) -> None:
+    """Track the first frames of each camera and reconstruct them: loads every kernel once."""
+    trackers = {c.name: CameraTracker(session, cals[c.name]) for c in session.cameras}
+    rows = []
+    for camera in session.cameras:
+        for _, frame in zip(range(40), open_frames(camera, session.frame_interval_s)):
+            rows.extend(trackers[camera.name].process(frame))
+    reconstruct(session, pd.DataFrame(rows, columns=COLUMNS), cals, None,
+                {"method": "none", "offset_s": None, "drift_ppm": None})
+
+
 def _timed(fn):
     """(result, wall s, process CPU s) of fn()."""
     w0, c0 = time.perf_counter(), time.process_time()
@@ -157,9 +171,13 @@ def main() -> None:
         with ThreadPoolExecutor(len(cams)) as pool:
             _, dec, dec_cpu = _timed(lambda: sum(pool.map(lambda c: _decode(c, dt), cams)))
             opencv = None if args.video else _timed(lambda: sum(pool.map(_decode_opencv, cams)))[1:]
+        # one-time loading of the tracker's and the filter's numba kernels from their cache (the
+        # decoder's were loaded by the first decode run): paid once per process, timed apart
+        tracks, warm, _ = _timed(lambda: _warm_up(session, cals))
         tracks, track, track_cpu = _timed(lambda: track_session(session, cals))
         _, rec, rec_cpu = _timed(lambda: reconstruct(session, tracks, cals, None,
                                                      {"method": "none", "offset_s": None, "drift_ppm": None}))
+        log.info("kernel loading before the timed runs (once per process): %.2f s", warm)
         log.info("load after:  %s", _loadavg())
         per_cam = n / len(cams)
         ok = (tracks.status == "ok").mean()
