@@ -67,6 +67,9 @@ class CameraCalibration:
 
 
 _REQUIRED = ("K", "dist", "rvec", "tvec")
+# dist lengths cv2.projectPoints accepts: the contract's [k1, k2, p1, p2, k3] (4: k3 = 0), and, as an
+# extension, the rational (k4-k6), thin-prism (s1-s4) and tilted (tau_x, tau_y) models, kept whole
+DIST_LENGTHS = (4, 5, 8, 12, 14)
 
 
 def calibration_from_json(data: dict, source: str = "calibration") -> CameraCalibration:
@@ -76,13 +79,18 @@ def calibration_from_json(data: dict, source: str = "calibration") -> CameraCali
             raise DataError(f"{source}: missing key '{key}'")
     try:
         K = np.asarray(data["K"], dtype=float).reshape(3, 3)
-        dist = np.zeros(5)
         d = np.asarray(data["dist"], dtype=float).ravel()
-        dist[: min(5, d.size)] = d[:5]
+        if d.size not in DIST_LENGTHS:
+            raise DataError(f"{source}: key 'dist' has {d.size} numbers; OpenCV's lens models take "
+                            f"4, 5, 8, 12 or 14 ([k1, k2, p1, p2, k3, ...])")
+        dist = np.zeros(max(5, d.size))
+        dist[:d.size] = d
+        if not dist[5:].any():
+            dist = dist[:5]  # the contract's 5 numbers: the longer models' extra terms all zero
         rvec = np.asarray(data["rvec"], dtype=float).reshape(3)
         tvec = np.asarray(data["tvec"], dtype=float).reshape(3)
     except (ValueError, TypeError) as exc:
-        raise DataError(f"{source}: K must be 3x3, dist 4-5 numbers, rvec/tvec 3 numbers ({exc})") from None
+        raise DataError(f"{source}: K must be 3x3, dist 4-14 numbers, rvec/tvec 3 numbers ({exc})") from None
     if not (np.all(np.isfinite(K)) and K[0, 0] > 0 and K[1, 1] > 0):
         raise DataError(f"{source}: key 'K' needs positive finite focal lengths")
     for name, arr in (("dist", dist), ("rvec", rvec), ("tvec", tvec)):

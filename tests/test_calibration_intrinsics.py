@@ -151,3 +151,21 @@ def test_missing_calibration_file_is_a_data_error(tmp_path):
     session = load_session(tmp_path)
     with pytest.raises(DataError, match="none.json"):
         calibrate_camera(session, session.cameras[0])
+
+
+def test_calibration_json_lens_models():
+    """dist: the contract's 5 numbers; 4 (k3 = 0); OpenCV's longer models (here rational, 8) kept
+    whole, so the projection is OpenCV's; any other length is a one-line error naming the key."""
+    from calibration.io import calibration_from_json
+    base = {"K": K.tolist(), "rvec": [0.1, -0.2, 0.05], "tvec": [0.0, 0.1, 2.0], "image_size": list(SIZE)}
+    rational = [0.1, -0.05, 0.001, -0.002, 0.01, 0.2, -0.1, 0.03]
+    cal = calibration_from_json({**base, "dist": rational}, "cam0.json")
+    pts = np.array([[0.3, -0.2, 0.1], [-0.4, 0.3, -0.2]])
+    uv = cv2.projectPoints(pts.reshape(-1, 1, 3), np.array(base["rvec"]), np.array(base["tvec"]), K,
+                           np.array(rational))[0].reshape(-1, 2)
+    np.testing.assert_allclose(cal.project(pts), uv, atol=1e-9)
+    assert cal.to_json()["dist"] == rational
+    assert calibration_from_json({**base, "dist": [0.1, 0.2, 0, 0]}).dist.tolist() == [0.1, 0.2, 0, 0, 0]
+    assert len(calibration_from_json({**base, "dist": [0.1] * 5 + [0.0] * 3}).dist) == 5  # zero extras: 5
+    with pytest.raises(DataError, match=r"cam0.json: key 'dist' has 6 numbers"):
+        calibration_from_json({**base, "dist": [0.1] * 6}, "cam0.json")
