@@ -108,6 +108,8 @@ def find_blobs(score: np.ndarray, offset: tuple[int, int] = (0, 0), min_area: fl
     its score the mean score of its core. One nogil numba pass (:func:`_blob_moments`),
     so the cameras' trackers run in parallel.
     """
+    if score.size == 0:
+        return []
     stats = _blob_moments(np.ascontiguousarray(score, np.float32), np.float32(THRESHOLD),
                           np.float32(1.0 / SATURATION))
     return [Blob(u=offset[0] + cx, v=offset[1] + cy, area=total, elongation=elongation, score=mean_score)

@@ -175,6 +175,7 @@ def test_blob_finder_equals_the_opencv_connected_components_reference(seed):
 def test_blob_finder_on_empty_and_full_scores():
     from pipeline.track_detect import find_blobs
     assert find_blobs(np.zeros((10, 12), np.float32)) == []
+    assert find_blobs(np.zeros((0, 12), np.float32)) == []
     (blob,) = find_blobs(np.ones((9, 11), np.float32), (2, 1))
     assert (blob.u, blob.v, blob.area, blob.score) == (7.0, 5.0, 99.0, 1.0)
     assert blob.elongation == pytest.approx(11 / 9)  # sqrt((120 + 1) / (80 + 1)): (n^2 - 1) / 12 + 1 / 12 per axis
