@@ -352,9 +352,15 @@ def _run_guarded(stage: Stage, ctx: Context, digest: str) -> StageOutcome:
         return _run_one(stage, ctx, digest)
     try:
         return _run_one(stage, ctx, digest)
-    except (InputError, ArithmeticError, ValueError, RuntimeError) as exc:
+    except InputError as exc:
         log.warning("stage %s failed, the run goes on without it: %s", stage.name, exc)
         return StageOutcome(stage.name, "failed", message=str(exc))
+    except Exception as exc:  # noqa: BLE001 - a bug in an add-on stage must not cost the outputs after it
+        log.debug("stage %s: internal error", stage.name, exc_info=True)
+        message = f"internal error: {type(exc).__name__}: {exc}"
+        log.warning("stage %s failed, the run goes on without it: %s (run with -v for the traceback)",
+                    stage.name, message)
+        return StageOutcome(stage.name, "failed", message=message)
 
 
 def _run_one(stage: Stage, ctx: Context, digest: str) -> StageOutcome:

@@ -124,7 +124,7 @@ def write_results(out: Path, double: bool = True, with_fit: bool = True, with_lo
         {"offset_s": 0.0, "offset_std_s": 0.002, "drift_ppm": 0.0, "drift_std_ppm": 1.0, "method": "auto",
          "quality": 0.93}))
     if with_fit:
-        _fit_artifacts(out, t, q)
+        _fit_artifacts(out, t, q, double)
     return out
 
 
@@ -141,7 +141,7 @@ def _tracks(t, q, cams, double, with_log) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["frame", "t_s", "camera", "marker", "u_px", "v_px", "quality", "status"])
 
 
-def _fit_artifacts(out: Path, t, q) -> None:
+def _fit_artifacts(out: Path, t, q, double: bool) -> None:
     sim = pd.DataFrame({"t_s": t})
     for i, a in enumerate(("theta1", "psi1", "theta2", "psi2")):
         sim[f"{a}_deg"] = q[:, i] + SIM_OFFSET_DEG[i]
@@ -152,8 +152,9 @@ def _fit_artifacts(out: Path, t, q) -> None:
             "rig.damping.theta1_n_m_s": {"value": 0.3125, "std": 0.011, "bounds": [0.0, 5.0], "free": True},
             "rig.main_cable_m": {"value": 1.0, "std": None, "bounds": None, "free": False},
         },
+        # as pipeline.fit writes them: null for the angles a single pendulum does not have
         "metrics": {a: {"rmse_deg": float(abs(SIM_OFFSET_DEG[i])), "fit_percent": 91.5 + i, "max_abs_deg": 0.7}
-                    for i, a in enumerate(("theta1", "psi1", "theta2", "psi2"))},
+                    if double or i < 2 else None for i, a in enumerate(("theta1", "psi1", "theta2", "psi2"))},
         "swing_reduction_percent": {"theta1": 88.0},
         "settling_time_s": {"theta1": 12.5},
     }

@@ -77,6 +77,17 @@ def test_missing_artifacts_are_explained(tmp_path):
     assert len(re.findall(r'<img src="data:image/png', text)) == 3  # theta1, psi1 overlays + platform
 
 
+def test_single_pendulum_with_a_fit(tmp_path):
+    """fit.json's metrics are null for theta2 / psi2 of a single pendulum: the report leaves them out."""
+    from pipeline.error_budget import fit_residual_rms
+    session = load_session(write_session(tmp_path / "s", double=False))
+    results = write_results(tmp_path / "s" / "results", double=False)
+    write_report(session, results, results / "report.html")
+    text = (results / "report.html").read_text()
+    assert "<td>psi1</td><td>0.3</td><td>92.5</td>" in text and "<td>theta2</td><td>0.2</td>" not in text
+    assert set(fit_residual_rms(load_results(results, session))) == {"theta1", "psi1"}
+
+
 def test_damping_caution_for_inter_frame_video_only(report, tmp_path):
     results, text = report
     assert 'class="caution"' not in text  # frame folders: nothing to caution about

@@ -85,6 +85,26 @@ def test_interrupted_stage_keeps_previous_results_and_resumes(toy):
     assert calls == ["first", "second", "first", "second", "second"], "resumes at the interrupted stage"
 
 
+def test_a_bug_in_a_non_essential_stage_is_reported_and_the_run_goes_on(toy, monkeypatch):
+    """An internal error (here AttributeError) in an add-on stage fails that stage only; in an
+    essential stage it stops the run (the CLI reports it as an internal error)."""
+    folder, calls, _ = toy
+
+    def buggy(ctx):
+        raise AttributeError("'NoneType' object has no attribute 'get'")
+
+    first, second = stages.STAGES
+    addon = stages.Stage("addon", buggy, lambda s: ["c.txt"], lambda s: [], ("first",), (), ("pipeline.stages",),
+                         essential=False)
+    monkeypatch.setattr(stages, "STAGES", (first, addon, second))
+    outcomes = stages.run_stages(load_session(folder), folder / "results")
+    assert [(o.name, o.status) for o in outcomes] == [("first", "ran"), ("addon", "failed"), ("second", "ran")]
+    assert outcomes[1].message == "internal error: AttributeError: 'NoneType' object has no attribute 'get'"
+    monkeypatch.setattr(stages, "STAGES", (first, stages.Stage(**{**addon.__dict__, "essential": True}), second))
+    with pytest.raises(AttributeError):
+        stages.run_stages(load_session(folder), folder / "results2")
+
+
 def test_atomic_write_leaves_no_temporary_and_readable_mode(tmp_path):
     import os
     import stat

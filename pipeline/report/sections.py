@@ -182,7 +182,7 @@ def fit_section(session: Session, res: Results):
                "free" if p.get("free") else "fixed"]
               for name, p in res.fit.get("parameters", {}).items()]
     metrics = [[a, m.get("rmse_deg"), m.get("fit_percent"), m.get("max_abs_deg")]
-               for a, m in res.fit.get("metrics", {}).items()]
+               for a, m in res.fit.get("metrics", {}).items() if m]  # null: an angle not measured
     body = table(["parameter (session.toml key)", "value", "std (1σ)", "bounds", ""], params)
     body += table(["angle", "RMSE (°)", "fit (%)", "max |error| (°)"], metrics)
     offsets = [[a, o.get("value"), o.get("std"), o.get("prior_std")]
