@@ -109,8 +109,8 @@ def build_twin(session: Session, res: Results, duration_s: float) -> tuple[Twin,
         raise StageError(f"error budget: the record is shorter than {MIN_TWIN_S:g} s")
     frames, gray = {}, {}
     for cam in session.cameras:
-        idx = frame_index(cam, session.frame_interval_s)
-        nominal = idx["frame"].to_numpy() * session.frame_interval_s  # by counter: jitter never drops a frame
+        idx = nominal_index(frame_index(cam, session.frame_interval_s), session.frame_interval_s)
+        nominal = idx["frame"].to_numpy() * session.frame_interval_s  # by index: jitter never drops a frame
         frames[cam.name] = idx[(nominal >= window[0] - 1e-9) & (nominal <= window[1] + 1e-9)].reset_index(drop=True)
         first = next((f.image for f in open_frames(cam, session.frame_interval_s) if f.image is not None), None)
         gray[cam.name] = first is not None and first.ndim == 2
@@ -118,6 +118,18 @@ def build_twin(session: Session, res: Results, duration_s: float) -> tuple[Twin,
     twin = Twin(session, res.calibrations, platform_motion(session, res.alignment), _trajectory(truth),
                 frames, exposure, gray)
     return twin, window
+
+
+def nominal_index(index: pd.DataFrame, frame_interval_s: float) -> pd.DataFrame:
+    """frame_index rows (frame, t_s) with ``frame`` the nominal index k of k * frame_interval_s nearest t_s.
+
+    That is the counter itself when t_s = counter * interval (timestamps jittering by less
+    than half a frame); a camera whose counters start elsewhere than its clock (counters from
+    1000, timestamps from 0 s) gets the indices of its times, where the reconstruction's grid
+    is (pipeline/reconstruct_inputs.build_timeline). A second frame nearest the same k is left out.
+    """
+    k = np.rint(index["t_s"].to_numpy(float) / frame_interval_s).astype(np.int64)
+    return index.assign(frame=k).drop_duplicates("frame").reset_index(drop=True)
 
 
 def _trajectory(frame: pd.DataFrame):

@@ -1,8 +1,9 @@
 """The motion platform's log (contract: platform.csv) read and checked.
 
 Columns: t_s, roll_deg, pitch_deg; optional yaw_deg, surge_m, sway_m, heave_m; others
-ignored. Any sample rate, irregular samples. Rows with a garbled or non-finite value are
-dropped with a warning naming the row; a log that is unusable raises a DataError.
+ignored. Any sample rate, irregular samples. An optional column left empty counts as absent
+(its channel 0). Rows with a garbled or non-finite value are dropped with a warning naming
+the row; a log that is unusable raises a DataError.
 """
 
 from __future__ import annotations
@@ -106,6 +107,10 @@ def read_platform_log(path: str | Path) -> PlatformLog:
             raise DataError(f"{path}: missing column '{col}' (have: {', '.join(frame.columns)})")
     cols = [c for c in (*REQUIRED_COLUMNS, *OPTIONAL_COLUMNS) if c in frame.columns]
     values = frame[cols].apply(pd.to_numeric, errors="coerce")
+    empty = [c for c in OPTIONAL_COLUMNS if c in values and values[c].isna().all()]
+    if empty:  # an optional channel the logger did not record: as if the column were absent (zero)
+        log.info("%s: optional column(s) %s empty: taken as 0", path, ", ".join(empty))
+        values = values.drop(columns=empty)
     bad = ~np.isfinite(values.to_numpy(dtype=float)).all(axis=1)
     if bad.any():
         rows = np.flatnonzero(bad)

@@ -17,6 +17,7 @@ import pandas as pd
 from calibration.io import CameraCalibration
 from pipeline.codec_lag import PictureLag, has_picture_types, lags_to_take_out, on_intra_timing
 from pipeline.errors import StageError
+from pipeline.log_once import warn_once
 from pipeline.model.geometry import rig_points
 from pipeline.platform_log import PlatformLog
 from pipeline.reconstruct_inputs import (PlatformPose, Timeline, build_timeline, measurement_rows,
@@ -80,12 +81,14 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
     pose = PlatformPose(platform_log, *align) if align else None
     has_pivot = session.marker("pivot") is not None and pose is None
     rows = measurement_rows(session, tracks, cameras, use_pivot=has_pivot)
+    if pose:  # beyond the log A(t) is unknown: such pixels would pull the smoother's last covered rows
+        rows = rows[pose.covers(rows["t_s"].to_numpy(float))].reset_index(drop=True)
     if not (rows["role"] == 0).any():
         raise StageError("tracks.csv: no usable hook measurement (status ok) in any calibrated camera")
     has_payload = rig.is_double and (rows["role"] == 1).any()
     has_pivot = has_pivot and bool((rows["role"] == 2).any())
     layout = StateLayout(4 if has_payload else 2, has_pivot)
-    timeline = build_timeline(rows, tracks["frame"].to_numpy(), session.frame_interval_s)
+    timeline = build_timeline(rows, tracks["t_s"].to_numpy(float), session.frame_interval_s)
     A_S = np.asarray(rig.suspension_point_m, float)
     A_nom = pose.suspension_point(A_S, timeline.times) if pose else np.tile(A_S, (len(timeline.times), 1))
 
@@ -108,7 +111,7 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
     setup.sigma_px = setup.sigma_px * np.sqrt(c)
     if has_picture_types(rows):  # inter-frame video: put the predicted pictures on the intra ones' timing
         timeline, lags, run, (xs, Ps) = _on_intra_timing(setup, timeline, rows, (q_angle * c, Q_PIVOT * c),
-                                                         tracks["frame"].to_numpy(), session, cameras)
+                                                         tracks["t_s"].to_numpy(float), session, cameras)
     else:
         lags, run = [], run_filter(setup, q_angle * c, Q_PIVOT * c)
         xs, Ps = smooth(run)
@@ -125,14 +128,14 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
         covs = [parameter_cov(calibrations[c], board_corners(session, c)) for c in cameras]
         std_calib = calibration_std_of(h, xs[e], A_nom[e], cam_roles, setup.sigma_px, covs)
         log.info("reconstruct: calibration std (rms, deg) %s", np.round(np.degrees(np.sqrt(np.mean(std_calib**2, 0))), 4))
-    return _results(timeline, run, xs, Ps, std_calib, A_nom, layout, rig, has_payload, pose, info)
+    return _results(timeline, run, xs, Ps, std_calib, A_nom, layout, session, has_payload, pose, info)
 
 
 LAG_PASSES = 3  # filter passes at most to measure and take out the picture lags
 
 
 def _on_intra_timing(setup: FilterSetup, timeline: Timeline, rows: pd.DataFrame, q: tuple[float, float],
-                     frames: np.ndarray, session: Session, cameras: list[str]):
+                     all_times: np.ndarray, session: Session, cameras: list[str]):
     """The timeline with every predicted picture's pixels on the intra pictures' timing
     (pipeline/codec_lag.py), set into ``setup``; the lags taken out (none: unchanged); and
     the filter pass on that timeline with its smoothed (xs, Ps).
@@ -157,7 +160,7 @@ def _on_intra_timing(setup: FilterSetup, timeline: Timeline, rows: pd.DataFrame,
         if not lags:
             break
         rows = on_intra_timing(rows, velocity, lags)
-        timeline = build_timeline(rows, frames, session.frame_interval_s)
+        timeline = build_timeline(rows, all_times, session.frame_interval_s)
         setup.groups_at = timeline.groups_at
         for lag in lags:
             key = (lag.camera, lag.role, lag.picture)
@@ -203,8 +206,15 @@ def _initial_state(g, cal: CameraCalibration, A: np.ndarray, layout: StateLayout
     return x0, np.diag(std**2)
 
 
-def _results(timeline: Timeline, run, xs, Ps, std_calib, A_nom, layout: StateLayout, rig, has_payload, pose, info):
-    """Grid-row DataFrames and world-frame arrays from the smoothed states; std_calib (N, n_angles) rad."""
+def _results(timeline: Timeline, run, xs, Ps, std_calib, A_nom, layout: StateLayout, session, has_payload, pose,
+             info):
+    """Grid-row DataFrames and world-frame arrays from the smoothed states; std_calib (N, n_angles) rad.
+
+    Grid rows the platform log does not reach are left empty (NaN angles and std, status
+    bridged): there A(t) is the log's end pose held, and the angles measured from it are
+    off by as much as the platform moved (a log 93 % of the video long: 2-7 deg).
+    """
+    rig = session.rig
     e = timeline.grid_event
     x, std = xs[e], np.sqrt(np.einsum("nii->ni", Ps[e]))
     q, q_std, q_filter, q_calib = (np.full((len(e), 4), np.nan) for _ in range(4))
@@ -212,15 +222,25 @@ def _results(timeline: Timeline, run, xs, Ps, std_calib, A_nom, layout: StateLay
     q_filter[:, : layout.n_angles] = std[:, layout.angles]
     q_calib[:, : layout.n_angles] = std_calib
     q_std[:, : layout.n_angles] = np.hypot(std[:, layout.angles], std_calib)
+    off_log = ~pose.covers(timeline.grid_t) if pose else np.zeros(len(e), bool)
+    if off_log.any():
+        first, last = timeline.grid_t[off_log].min(), timeline.grid_t[off_log].max()
+        warn_once(log, ("off log", int(off_log.sum()), round(first, 3), round(last, 3)),
+                  "reconstruct: %d frame times (%.3f to %.3f s) lie outside the platform log: their angles are left "
+                  "empty (NaN, status bridged)", int(off_log.sum()), first, last)
+        for arr in (q, q_std, q_filter, q_calib):
+            arr[off_log] = np.nan
     A = A_nom[e] + (x[:, layout.offset] if layout.pivot else 0.0)
     M, K = rig_points(A, np.nan_to_num(q), rig.main_cable_m, rig.link_cable_m if has_payload else None)
     angles = pd.DataFrame(np.column_stack([timeline.grid_t, np.degrees(q), np.degrees(q_std)]),
                           columns=CONTRACT_COLUMNS[:-1])
-    angles["status"] = np.where(_measured_frames(timeline, run), "measured", "bridged")
+    angles["status"] = np.where(_measured_frames(timeline, run, session.frame_interval_s) & ~off_log,
+                                "measured", "bridged")
     angles[FILTER_STD_COLUMNS] = np.degrees(q_filter)
     angles[CALIB_STD_COLUMNS] = np.degrees(q_calib)
     aligned = angles.copy()
     roll_pitch = np.degrees(pose(timeline.grid_t)[:, :2]) if pose else np.zeros((len(e), 2))
+    roll_pitch[off_log] = np.nan
     aligned["roll_deg"], aligned["pitch_deg"] = roll_pitch[:, 0], roll_pitch[:, 1]
     n_bridged = int((angles["status"] == "bridged").sum())
     log.info("reconstruct: %d frame times, %d bridged", len(angles), n_bridged)
@@ -228,12 +248,11 @@ def _results(timeline: Timeline, run, xs, Ps, std_calib, A_nom, layout: StateLay
     return Reconstruction(angles, aligned, timeline.grid_t, x, std, layout, A, M, K, info)
 
 
-def _measured_frames(timeline: Timeline, run) -> np.ndarray:
-    """(N,) bool: some camera frame with this counter had a hook or payload marker that passed the gate."""
-    seen = np.zeros(len(timeline.grid_frames), bool)
-    k0 = timeline.grid_frames[0]
+def _measured_frames(timeline: Timeline, run, frame_interval_s: float) -> np.ndarray:
+    """(N,) bool: some camera frame at this grid row's time had a hook or payload marker that passed the gate."""
+    seen = np.zeros(len(timeline.grid_k), bool)
     for g in timeline.groups:
         ok = run.accepted.get(g.index)
         if ok is not None and (ok & (g.roles < 2)).any():
-            seen[g.frame - k0] = True
+            seen[timeline.grid_row(g.event, frame_interval_s)] = True
     return seen

@@ -30,9 +30,13 @@ class Timeline:
     times: np.ndarray
     groups_at: list
     groups: list
-    grid_frames: np.ndarray  # (N,) frame counters k
+    grid_k: np.ndarray  # (N,) k of the nominal frame times: the frame counters when t_s = counter * interval
     grid_t: np.ndarray  # (N,) k * frame_interval_s
     grid_event: np.ndarray  # (N,)
+
+    def grid_row(self, event: int, frame_interval_s: float) -> int:
+        """The grid row nearest to an event's time."""
+        return int(np.rint(self.times[event] / frame_interval_s)) - int(self.grid_k[0])
 
 
 def measurement_rows(session: Session, tracks: pd.DataFrame, cameras: list[str], use_pivot: bool) -> pd.DataFrame:
@@ -54,13 +58,20 @@ def measurement_rows(session: Session, tracks: pd.DataFrame, cameras: list[str],
     return rows.sort_values(["t_s", "cam", "frame", "role"], kind="stable").reset_index(drop=True)
 
 
-def build_timeline(rows: pd.DataFrame, all_frames: np.ndarray, frame_interval_s: float) -> Timeline:
+def build_timeline(rows: pd.DataFrame, all_times: np.ndarray, frame_interval_s: float) -> Timeline:
     """Union of measurement times and grid times k * frame_interval_s as filter events.
 
-    rows: from :func:`measurement_rows`; all_frames: every frame counter in tracks.csv.
+    rows: from :func:`measurement_rows`; all_times: every frame time t_s in tracks.csv.
+    The grid spans them: k from the nearest to the first to the nearest to the last. With
+    t_s = counter * interval (no timestamps, or timestamps jittering by less than half a
+    frame) k runs from the first to the last frame counter, as the contract says; it also
+    holds for a camera whose counters do not start where its clock does (counters from
+    1000, timestamps from 0 s), where a grid of counters would lie off the record.
     One Group per (camera, frame); groups at the same time are applied one after another.
     """
-    k = np.arange(int(all_frames.min()), int(all_frames.max()) + 1)
+    t_all = np.asarray(all_times, float)
+    t_all = t_all[np.isfinite(t_all)]
+    k = np.arange(int(np.rint(t_all.min() / frame_interval_s)), int(np.rint(t_all.max() / frame_interval_s)) + 1)
     grid_t = k * frame_interval_s
     t, cam, frame = (rows[c].to_numpy() for c in ("t_s", "cam", "frame"))
     new = np.ones(len(rows), bool)
@@ -121,13 +132,15 @@ class PlatformPose:
         self.spline = CubicSpline(platform_log.t_s, channels, axis=0)
 
     def __call__(self, t_camera: np.ndarray) -> np.ndarray:
-        """Camera times (N,) -> (N, 6) roll, pitch, yaw (rad), surge, sway, heave (m)."""
+        """Camera times (N,) -> (N, 6) roll, pitch, yaw (rad), surge, sway, heave (m); outside the
+        log its end values are held (see :meth:`covers`)."""
         tp = platform_time(t_camera, self.offset_s, self.drift_ppm)
-        outside = (tp < self.log.t_s[0]) | (tp > self.log.t_s[-1])
-        if outside.any():
-            log.warning("%d of %d times map outside the platform log; its end values are held",
-                        int(outside.sum()), len(tp))
         return self.spline(np.clip(tp, self.log.t_s[0], self.log.t_s[-1]))
+
+    def covers(self, t_camera: np.ndarray) -> np.ndarray:
+        """(N,) bool: the camera time maps inside the log."""
+        tp = platform_time(t_camera, self.offset_s, self.drift_ppm)
+        return (tp >= self.log.t_s[0]) & (tp <= self.log.t_s[-1])
 
     def suspension_point(self, A_S: np.ndarray, t_camera: np.ndarray) -> np.ndarray:
         """A(t) (N, 3) in W for the ship-frame point A_S (3,)."""

@@ -47,6 +47,18 @@ def test_platform_log_drives_the_same_motion_as_the_sinusoid(write_session, exam
     assert np.max(np.abs(from_log.to_numpy() - from_sine.to_numpy())) < 0.01
 
 
+def test_a_log_shorter_than_the_simulation_is_named_once_with_its_span(write_session, example_toml, caplog):
+    import logging
+    folder = write_session(replace_line(example_toml, "duration_s", "duration_s = 10.0"))
+    t = np.arange(0, 8.0, 0.01)  # the log ends at 8 s on a 10 s simulation (offset 0)
+    pd.DataFrame({"t_s": t, "roll_deg": np.sin(t), "pitch_deg": 0 * t}).to_csv(folder / "platform.csv", index=False)
+    session = load_session(folder)
+    with caplog.at_level(logging.WARNING):
+        for _ in range(3):
+            simulate_session(session, read_platform_log(folder / "platform.csv"))
+    assert caplog.text.count("platform log spans camera time 0.00 to 7.99 s only, not all of 0.00 to 9.99 s") == 1
+
+
 def test_single_pendulum_session_has_nan_payload_angles(write_session, example_toml):
     text = example_toml
     for key in ("payload_mass_kg", "link_cable_m"):

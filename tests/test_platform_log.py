@@ -31,6 +31,20 @@ def test_garbled_rows_are_dropped_with_a_warning(tmp_path, caplog):
     assert np.all(log.yaw == 0) and np.all(log.heave == 0)
 
 
+def test_an_empty_optional_column_counts_as_absent(tmp_path, caplog):
+    """yaw and sway columns present but never filled: read as 0, no row dropped; a half-filled
+    optional column still drops the rows it leaves empty."""
+    p = _write(tmp_path / "platform.csv", "t_s,roll_deg,pitch_deg,yaw_deg,sway_m,heave_m\n"
+               + "".join(f"{0.1 * k:.1f},{k},{-k},,,{0.01 * k}\n" for k in range(6)))
+    with caplog.at_level(logging.WARNING):
+        log = read_platform_log(p)
+    assert len(log.t_s) == 6 and "dropped" not in caplog.text
+    assert np.all(log.yaw == 0) and np.all(log.sway == 0)
+    np.testing.assert_allclose(log.heave, 0.01 * np.arange(6))
+    p.write_text(p.read_text().replace("0.2,2,-2,,,0.02", "0.2,2,-2,,,"))
+    assert len(read_platform_log(p).t_s) == 5
+
+
 def test_missing_column_names_file_and_column(tmp_path):
     p = _write(tmp_path / "platform.csv", "t_s,roll_deg\n0,1\n1,2\n")
     with pytest.raises(DataError, match=r"platform\.csv: missing column 'pitch_deg'"):

@@ -149,6 +149,38 @@ def test_moving_platform_from_log_and_alignment(tmp_path):
     assert np.sqrt(np.mean(angle_errors(bad.angles, truth)[:, 0] ** 2)) > 5 * rmse[0]
 
 
+def test_frames_beyond_the_platform_log_are_left_empty(tmp_path):
+    """A log ending at 9.3 s of a 10 s record: there A(t) is unknown, so the angles are NaN and
+    bridged, and the covered part keeps its accuracy (the pixels beyond do not pull it)."""
+    offset = 3.25
+    session = make_session(tmp_path / "s")
+    cals = two_cameras()
+    cfg = SynthConfig(duration_s=10.0, platform_offset_s=offset, seed=11)
+    tracks, truth, _ = synth_tracks(session, cals, cfg)
+    frame = platform_log_frame(10.0, offset)
+    frame[frame["t_s"] <= offset + 9.3].to_csv(tmp_path / "platform.csv", index=False)
+    plog = read_platform_log(tmp_path / "platform.csv")
+    rec = reconstruct_exact(session, tracks, cals, plog, {"offset_s": offset, "drift_ppm": 0.0, "method": "manual"})
+    beyond = rec.angles["t_s"].to_numpy() > plog.t_s[-1] - offset
+    assert 22 <= beyond.sum() <= 24  # 0.7 s of 0.03 s frames
+    assert rec.angles.loc[beyond, [c for c in COLUMNS if c.endswith("_deg")]].isna().all().all()
+    assert (rec.angles.loc[beyond, "status"] == "bridged").all()
+    assert rec.aligned.loc[beyond, "roll_deg"].isna().all()
+    err = angle_errors(rec.angles, truth)[~beyond[: len(truth)]]
+    assert np.all(np.sqrt(np.mean(err ** 2, axis=0)) <= 0.1)
+
+
+def test_grid_follows_the_clock_when_counters_start_elsewhere(tmp_path):
+    """Counters from 1000 (cam0) and 5000 (cam1) with times from 0 s: the rows are the record's
+    nominal frame times, not 30-156 s of counters."""
+    session = make_session(tmp_path / "s")
+    cals = two_cameras()
+    tracks, truth, _ = synth_tracks(session, cals, SynthConfig(duration_s=6.0, seed=3))
+    shifted = tracks.assign(frame=tracks["frame"] + np.where(tracks["camera"] == "cam0", 1000, 5000))
+    rec, ref = (reconstruct_exact(session, t, cals) for t in (shifted, tracks))
+    pd.testing.assert_frame_equal(rec.angles, ref.angles)
+
+
 def test_pivot_marker_tracks_a_moving_suspension_point(tmp_path):
     session = make_session(tmp_path / "s", pivot=True)
     cals = two_cameras()

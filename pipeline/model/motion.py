@@ -76,8 +76,15 @@ class PlatformMotion:
         """True unless this is a log whose span misses part of [t_start, t_end] (camera clock)."""
         if self.kind != nbkin.KIND_LOG:
             return True
-        tp = platform_time(np.array([t_start, t_end]), self.clock[1], (self.clock[2] - 1.0) * 1e6)
-        return bool(self.breaks[0] <= tp[0] and tp[1] <= self.breaks[-1])
+        c0, c1 = self.camera_span()
+        return bool(c0 <= t_start and t_end <= c1)
+
+    def camera_span(self) -> tuple[float, float]:
+        """The camera-clock interval the log spans ((-inf, inf) for a sinusoid or a still platform)."""
+        if self.kind != nbkin.KIND_LOG:
+            return -np.inf, np.inf
+        offset, rate = self.clock[1], self.clock[2]
+        return float((self.breaks[0] - offset) / rate), float((self.breaks[-1] - offset) / rate)
 
 
 def still_motion() -> PlatformMotion:

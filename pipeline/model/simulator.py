@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.errors import InputError, StageError
+from pipeline.log_once import warn_once
 from pipeline.model.dynamics import accel
 from pipeline.model.integrator import STATUS_MAX_STEPS, STATUS_OK, integrate, sample_tensions
 from pipeline.model.motion import PlatformMotion
@@ -54,7 +55,10 @@ def simulate(params: ModelParams, motion: PlatformMotion, q0, qd0, t_out, *, rto
     if not params.is_double:
         y0[[2, 3, 6, 7]] = 0.0
     if not motion.covers(t_out[0], t_out[-1]):
-        log.warning("platform log does not cover %.2f-%.2f s (camera clock): its end pose is held", t_out[0], t_out[-1])
+        span = motion.camera_span()
+        warn_once(log, ("uncovered",) + tuple(round(v, 2) for v in (*span, t_out[0], t_out[-1])),
+                  "platform log spans camera time %.2f to %.2f s only, not all of %.2f to %.2f s: outside it its "
+                  "end pose is held", *span, t_out[0], t_out[-1])
     model = model_tuple(params, motion)
     y, modes, stats, status = integrate(t_out, y0, model, rtol, atol, h_max, max_steps)
     if status != STATUS_OK:
