@@ -228,6 +228,10 @@ class FrameSource:
                     yield Frame(counter, t, None, "not decoded: video ended early")
                     continue
                 yield self._checked(counter, t, image, None, picture)
+            if decoded_all and q.get()[0] is not None:
+                log.warning("camera '%s': %s: the video has more frames than the %d its index lists (%s); the rest "
+                            "are ignored", self.camera.name, self.camera.source.name, len(self.index),
+                            "timestamps file" if self.camera.timestamps is not None else "container's frame count")
         finally:
             stop.set()
             thread.join()

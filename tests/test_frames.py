@@ -103,6 +103,12 @@ def test_video_shorter_than_its_timestamps(tmp_path, caplog):
         frames = list(open_frames(Camera(name="cam1", source=path, timestamps=ts), 0.1))
     assert [f.image is None for f in frames] == [False, False, False, True]
     assert "ends before frame 3" in caplog.text
+    ts.write_text("frame,t_s\n0,0\n1,0.1\n")  # and longer than them: the two listed, a warning
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        frames = list(open_frames(Camera(name="cam1", source=path, timestamps=ts), 0.1))
+    assert [f.counter for f in frames] == [0, 1]
+    assert "more frames than the 2 its index lists (timestamps file)" in caplog.text
 
 
 def test_unusable_sources_are_data_errors(tmp_path):
