@@ -22,7 +22,7 @@ from pipeline.model.geometry import rig_points
 from pipeline.platform_log import PlatformLog
 from pipeline.reconstruct_inputs import (PlatformPose, Timeline, build_timeline, measurement_rows,
                                          pixel_noise_guess, usable_alignment)
-from pipeline.reconstruct_std import board_corners, parameter_cov
+from pipeline.reconstruct_std import board_corners, parameter_cov, unstated_uncertainty
 from pipeline.reconstruct_std import calibration_std as calibration_std_of
 from pipeline.session import ANGLES, Session
 from pipeline.ukf_filter import FilterSetup, run_filter, smooth, tune_noise
@@ -125,7 +125,13 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
     if calibration_std:
         cam_roles = [np.unique(rows.loc[rows["cam"] == c, "role"].to_numpy()) for c in range(len(cameras))]
         cam_roles = [r[r < 2] for r in cam_roles]  # hook, payload: the pivot does not carry the angles
-        covs = [parameter_cov(calibrations[c], board_corners(session, c)) for c in cameras]
+        boards = [board_corners(session, c) for c in cameras]
+        covs = [parameter_cov(calibrations[c], b) for c, b in zip(cameras, boards)]
+        for c, b in zip(cameras, boards):
+            unknown = unstated_uncertainty(calibrations[c], b)
+            if unknown:
+                warn_once(log, ("unstated", str(session.path), c, *unknown), "camera '%s': its calibration states no uncertainty of "
+                          "its %s: the angles' std leaves that error out", c, " nor of its ".join(unknown))
         std_calib = calibration_std_of(h, xs[e], A_nom[e], cam_roles, setup.sigma_px, covs)
         log.info("reconstruct: calibration std (rms, deg) %s", np.round(np.degrees(np.sqrt(np.mean(std_calib**2, 0))), 4))
     return _results(timeline, run, xs, Ps, std_calib, A_nom, layout, session, has_payload, pose, info)
@@ -225,7 +231,7 @@ def _results(timeline: Timeline, run, xs, Ps, std_calib, A_nom, layout: StateLay
     off_log = ~pose.covers(timeline.grid_t) if pose else np.zeros(len(e), bool)
     if off_log.any():
         first, last = timeline.grid_t[off_log].min(), timeline.grid_t[off_log].max()
-        warn_once(log, ("off log", int(off_log.sum()), round(first, 3), round(last, 3)),
+        warn_once(log, ("off log", str(session.path), int(off_log.sum()), round(first, 3), round(last, 3)),
                   "reconstruct: %d frame times (%.3f to %.3f s) lie outside the platform log: their angles are left "
                   "empty (NaN, status bridged)", int(off_log.sum()), first, last)
         for arr in (q, q_std, q_filter, q_calib):

@@ -35,8 +35,6 @@ from pipeline.ukf_model import MarkerProjector, sphere_image_centre
 log = logging.getLogger(__name__)
 
 INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")  # jacobian columns 6..14
-DEFAULT_FOCAL_REL, DEFAULT_CENTRE_PX = 1e-3, 0.5  # intrinsics std when the report has none
-DEFAULT_POSE_STD = (np.radians(0.1), 0.005)  # rad per rvec axis, m per tvec axis, without a board
 BOARD_SIGMA_FLOOR_PX = 0.05  # corner noise per coordinate assumed at least this (px)
 ANGLE_PRIOR_RAD = 0.5  # weak prior in the gain: an unobservable angle gets a large, finite std
 FD_STEP_RAD = 1e-6
@@ -50,23 +48,43 @@ def _projection_jacobian(cal: CameraCalibration, points_W: np.ndarray) -> np.nda
 
 
 def _intrinsics_cov(cal: CameraCalibration) -> np.ndarray:
-    """Covariance (9, 9) of fx fy cx cy k1 k2 p1 p2 k3: the quality report's full covariance, else defaults.
+    """Covariance (9, 9) of fx fy cx cy k1 k2 p1 p2 k3 as the file states it: the quality report's
+    full covariance, else its std (focal and centre; the distortion then taken as known), else 0.
 
     Only the full matrix describes the distortion: k1, k2, k3 are correlated at about -0.95,
     so their marginal std drawn independently would misproject by many times the calibration's
-    RMS. Without it (older files) the report's focal and centre std are used alone, else the
-    defaults, and the distortion is taken as known.
+    RMS.
     """
     quality = cal.extra.get("quality") or {}
     cov = quality.get("cov")
     if cov is not None and np.shape(cov) == (9, 9) and np.all(np.isfinite(cov)):
         return np.asarray(cov, float)
     std = quality.get("std") or {}
-    f = np.asarray(cal.K, float)[[0, 1], [0, 1]]
-    default = [DEFAULT_FOCAL_REL * f[0], DEFAULT_FOCAL_REL * f[1], DEFAULT_CENTRE_PX, DEFAULT_CENTRE_PX]
-    s = [float(std[k]) if std.get(k) is not None and np.isfinite(std[k]) else d
-         for k, d in zip(INTRINSIC_NAMES, default)]
+    s = [float(std[k]) if std.get(k) is not None and np.isfinite(std[k]) else 0.0 for k in INTRINSIC_NAMES[:4]]
     return np.diag(np.r_[np.square(s), np.zeros(5)])
+
+
+def _stated_pose_cov(cal: CameraCalibration) -> np.ndarray:
+    """Covariance (6, 6) of (rvec, tvec) a calibration file states (extension: quality.pose_cov (6, 6)
+    or quality.pose_std (6,), rad and m), else 0."""
+    quality = cal.extra.get("quality") or {}
+    cov, std = quality.get("pose_cov"), quality.get("pose_std")
+    if cov is not None and np.shape(cov) == (6, 6) and np.all(np.isfinite(cov)):
+        return np.asarray(cov, float)
+    if std is not None and np.shape(std) == (6,) and np.all(np.isfinite(std)):
+        return np.diag(np.square(np.asarray(std, float)))
+    return np.zeros((6, 6))
+
+
+def unstated_uncertainty(cal: CameraCalibration, board_W: np.ndarray | None) -> list[str]:
+    """What of the calibration's uncertainty is unknown, so left out of the std: [], or names."""
+    quality = cal.extra.get("quality") or {}
+    if cal.rms_px == 0 and not quality.get("std") and quality.get("cov") is None:
+        return []  # an exact (synthetic) calibration
+    missing = [] if _intrinsics_cov(cal).any() else ["intrinsics (quality.cov or quality.std)"]
+    if board_W is None and not _stated_pose_cov(cal).any():
+        missing.append("world pose (quality.pose_cov or quality.pose_std)")
+    return missing
 
 
 def parameter_cov(cal: CameraCalibration, board_W: np.ndarray | None) -> np.ndarray:
@@ -74,6 +92,8 @@ def parameter_cov(cal: CameraCalibration, board_W: np.ndarray | None) -> np.ndar
 
     board_W (B, 3): world corners of the board image that fixed the pose, or None.
     With a board: d pose = -M (J_bk d k + e), M = (J_bp' J_bp)^-1 J_bp', e ~ N(0, sigma_b^2 I).
+    Without: the pose covariance the file states, else 0. Nothing is assumed that the
+    calibration does not state (:func:`unstated_uncertainty` names what is left out).
     A calibration stating rms_px = 0 and no parameter std is exact (synthetic): zero.
     The one calibration covariance of the pipeline: the per-frame std here and the error
     budget's Monte Carlo (perturbed_calibration) both use it.
@@ -85,7 +105,7 @@ def parameter_cov(cal: CameraCalibration, board_W: np.ndarray | None) -> np.ndar
     S = np.zeros((15, 15))
     S[6:, 6:] = Sk
     if board_W is None:
-        S[:6, :6] = np.diag(np.r_[np.full(3, DEFAULT_POSE_STD[0] ** 2), np.full(3, DEFAULT_POSE_STD[1] ** 2)])
+        S[:6, :6] = _stated_pose_cov(cal)
         return S
     J = _projection_jacobian(cal, board_W)
     Jp, Jk = J[:, :6], J[:, 6:15]

@@ -7,6 +7,8 @@ plus Gaussian pixel noise, outliers, dropped frames, gaps, and per-camera clock 
 
 from __future__ import annotations
 
+import dataclasses
+
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -70,6 +72,16 @@ def look_at_camera(name: str, position, target=LOOK_AT, f: float = 1000.0, size=
     K = np.array([[f, 0, size[0] / 2 - 0.5], [0, f, size[1] / 2 - 0.5], [0, 0, 1.0]])
     return CameraCalibration(name, size, K, np.array(dist, float), cv2.Rodrigues(R)[0].ravel(),
                              -R @ np.asarray(position, float))
+
+
+def with_stated_uncertainty(cal: CameraCalibration, pose_std=(np.radians(0.1), 0.005), focal_rel: float = 1e-3,
+                            centre_px: float = 0.5) -> CameraCalibration:
+    """The calibration with an uncertainty stated in its quality report (as a file may carry it):
+    pose_std (rad per rvec axis, m per tvec axis), focal std focal_rel * f, centre std centre_px."""
+    f = cal.K[0, 0], cal.K[1, 1]
+    std = {"fx": focal_rel * f[0], "fy": focal_rel * f[1], "cx": centre_px, "cy": centre_px}
+    pose = [pose_std[0]] * 3 + [pose_std[1]] * 3
+    return dataclasses.replace(cal, extra={"quality": {"std": std, "pose_std": pose}})
 
 
 def truth_angles(t: np.ndarray) -> np.ndarray:

@@ -112,7 +112,8 @@ def test_calibration_draws_follow_the_calibration_covariance():
     cal = cameras(rms_px=0.4)[0]
     cov = np.diag([2.0, 2.0, 1.0, 1.0, 1e-3, 0, 0, 0, 0]) ** 2
     cov[0, 1] = cov[1, 0] = 0.9 * 4.0  # fx-fy correlated, as a board calibration makes them
-    cal.extra = {"quality": {"std": {"fx": 2.0, "fy": 2.0, "cx": 1.0, "cy": 1.0}, "cov": cov.tolist()}}
+    cal.extra = {"quality": {"std": {"fx": 2.0, "fy": 2.0, "cx": 1.0, "cy": 1.0}, "cov": cov.tolist(),
+                             "pose_std": [1e-3, 2e-3, 1e-3, 0.004, 0.004, 0.002]}}
     rng = np.random.default_rng(1)
     draws = [perturbed_calibration(cal, rng, None) for _ in range(400)]
     d = np.array([[x.K[0, 0] - cal.K[0, 0], x.K[1, 1] - cal.K[1, 1], x.dist[0] - cal.dist[0]] for x in draws])
@@ -120,7 +121,8 @@ def test_calibration_draws_follow_the_calibration_covariance():
     assert np.corrcoef(d[:, 0], d[:, 1])[0, 1] == pytest.approx(0.9, abs=0.05)
     assert np.std(d[:, 2]) == pytest.approx(1e-3, rel=0.15)
     spread = np.std([x.rvec - cal.rvec for x in draws], axis=0)
-    np.testing.assert_allclose(spread, np.sqrt(np.diag(parameter_cov(cal, None))[:3]), rtol=0.15)
+    np.testing.assert_allclose(spread, [1e-3, 2e-3, 1e-3], rtol=0.15)  # the file's stated pose std
+    np.testing.assert_allclose(np.sqrt(np.diag(parameter_cov(cal, None))[:6]), [1e-3, 2e-3, 1e-3, 0.004, 0.004, 0.002])
     exact = cameras(rms_px=0.0)[1]
     assert all(np.array_equal(perturbed_calibration(exact, rng, None).K, exact.K) for _ in range(3))
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 
 import numpy as np
 import pandas as pd
@@ -11,7 +12,7 @@ from pipeline.platform_log import read_platform_log
 from pipeline.reconstruct import COLUMNS, reconstruct
 from pipeline.reconstruct_std import perturbed_calibration
 from reconstruct_fixtures import (FRONT, HOOK_REST, LEVEL, OBLIQUE, SIDE, SynthConfig, angle_errors, look_at_camera, make_session,
-                                  platform_log_frame, suspension_truth, synth_tracks)
+                                  platform_log_frame, suspension_truth, synth_tracks, with_stated_uncertainty)
 
 STD_COLS = [c for c in COLUMNS if c.endswith("_std_deg")]
 
@@ -207,12 +208,12 @@ def test_rejected_rows_and_unknown_cameras_are_ignored(tmp_path):
 
 
 def test_calibration_std_covers_calibration_errors(tmp_path):
-    """Calibrations drawn from their stated (default) covariance: the angle offsets they cause match std_calib.
+    """Calibrations drawn from their stated covariance: the angle offsets they cause match std_calib.
 
     One camera: two cameras whose calibrations disagree by more than the pixel noise gate each
     other's markers (docs/reconstruction.md, limits)."""
     session = make_session(tmp_path / "s", cameras=("cam0",))
-    cals = {"cam0": look_at_camera("cam0", OBLIQUE)}
+    cals = {"cam0": with_stated_uncertainty(look_at_camera("cam0", OBLIQUE))}
     tracks, truth, _ = synth_tracks(session, cals, SynthConfig(duration_s=4.0, sigma_px=0.05, outlier_rate=0.0,
                                                                drop_rate=0.0, seed=23))
     rng = np.random.default_rng(4)
@@ -228,6 +229,22 @@ def test_calibration_std_covers_calibration_errors(tmp_path):
                                .to_numpy() ** 2, rtol=1e-9)
     ratio = np.sqrt(np.mean(np.square(std_calib), axis=0) / np.mean(np.square(offsets), axis=0))
     assert np.all((ratio > 0.4) & (ratio < 2.5)), ratio  # 6 draws x 4 angles: a loose band
+
+
+def test_a_calibration_file_without_uncertainty_adds_none_and_says_so(tmp_path, caplog):
+    """No invented numbers: a file stating no uncertainty (rms_px 0.2, no quality report) adds no
+    calibration std and a warning names the camera; a stated pose std is used."""
+    import logging
+    session = make_session(tmp_path / "s", cameras=("cam0",))
+    plain = dataclasses.replace(look_at_camera("cam0", OBLIQUE), rms_px=0.2)
+    tracks, _, _ = synth_tracks(session, {"cam0": plain}, SynthConfig(duration_s=3.0, seed=29))
+    calib_std = [c for c in COLUMNS if c.endswith("_std_calib_deg")]
+    with caplog.at_level(logging.WARNING):
+        rec = reconstruct(session, tracks, {"cam0": plain})
+    assert (rec.angles[calib_std].to_numpy() == 0).all()
+    assert "camera 'cam0': its calibration states no uncertainty of its intrinsics" in caplog.text
+    stated = reconstruct(session, tracks, {"cam0": with_stated_uncertainty(plain)})
+    assert (stated.angles[calib_std].median() > 0.01).all()
 
 
 def test_a_record_shorter_than_the_tuning_burn_in_is_reconstructed(tmp_path):
