@@ -127,11 +127,7 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
         cam_roles = [r[r < 2] for r in cam_roles]  # hook, payload: the pivot does not carry the angles
         boards = [board_corners(session, c) for c in cameras]
         covs = [parameter_cov(calibrations[c], b) for c, b in zip(cameras, boards)]
-        for c, b in zip(cameras, boards):
-            unknown = unstated_uncertainty(calibrations[c], b)
-            if unknown:
-                warn_once(log, ("unstated", str(session.path), c, *unknown), "camera '%s': its calibration states no uncertainty of "
-                          "its %s: the angles' std leaves that error out", c, " nor of its ".join(unknown))
+        _warn_unstated(calibrations, boards)
         std_calib = calibration_std_of(h, xs[e], A_nom[e], cam_roles, setup.sigma_px, covs)
         log.info("reconstruct: calibration std (rms, deg) %s", np.round(np.degrees(np.sqrt(np.mean(std_calib**2, 0))), 4))
     return _results(timeline, run, xs, Ps, std_calib, A_nom, layout, session, has_payload, pose, info)
@@ -210,6 +206,16 @@ def _initial_state(g, cal: CameraCalibration, A: np.ndarray, layout: StateLayout
     # a camera nearly level with a marker leaves its depth ambiguous: cover the other branch
     std[layout.angles] = np.hypot(std[layout.angles], 0.5 * spread[: layout.n_angles])
     return x0, np.diag(std**2)
+
+
+def _warn_unstated(calibrations: dict[str, CameraCalibration], boards: list) -> None:
+    """One warning per calibration whose uncertainty is partly unknown (so left out of the std)."""
+    for (camera, cal), board in zip(calibrations.items(), boards):
+        unknown = unstated_uncertainty(cal, board)
+        if unknown:  # keyed by the calibration itself: the error budget's twins reconstruct with it again
+            key = ("unstated", camera, cal.rms_px, *np.round(np.r_[cal.rvec, cal.tvec], 9), *unknown)
+            warn_once(log, key, "camera '%s': its calibration states no uncertainty of its %s: the angles' std "
+                      "leaves that error out", camera, " nor of its ".join(unknown))
 
 
 def _results(timeline: Timeline, run, xs, Ps, std_calib, A_nom, layout: StateLayout, session, has_payload, pose,
