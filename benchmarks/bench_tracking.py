@@ -173,7 +173,7 @@ def main() -> None:
             opencv = None if args.video else _timed(lambda: sum(pool.map(_decode_opencv, cams)))[1:]
         # one-time loading of the tracker's and the filter's numba kernels from their cache (the
         # decoder's were loaded by the first decode run): paid once per process, timed apart
-        tracks, warm, _ = _timed(lambda: _warm_up(session, cals))
+        _, warm, _ = _timed(lambda: _warm_up(session, cals))
         tracks, track, track_cpu = _timed(lambda: track_session(session, cals))
         _, rec, rec_cpu = _timed(lambda: reconstruct(session, tracks, cals, None,
                                                      {"method": "none", "offset_s": None, "drift_ppm": None}))

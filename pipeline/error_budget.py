@@ -168,7 +168,8 @@ def _rms_errors(twin: Twin, window: tuple[float, float], angles: pd.DataFrame) -
 def fit_residual_rms(res: Results) -> dict[str, float]:
     """The fit's residual RMS per angle (deg): fit.json's rmse_deg, else measured minus simulated."""
     metrics = (res.fit or {}).get("metrics") or {}
-    out = {a: float(m["rmse_deg"]) for a, m in metrics.items() if m and m.get("rmse_deg") is not None}  # null: no such angle
+    # a null entry: an angle the session does not have (a single pendulum's theta2, psi2)
+    out = {a: float(m["rmse_deg"]) for a, m in metrics.items() if m and m.get("rmse_deg") is not None}
     r = residuals(res)
     if not out and r is not None:
         out = {a: float(np.sqrt(np.nanmean(r[f"{a}_deg"] ** 2))) for a in ANGLES if np.isfinite(r[f"{a}_deg"]).any()}

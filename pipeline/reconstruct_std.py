@@ -76,11 +76,16 @@ def _stated_pose_cov(cal: CameraCalibration) -> np.ndarray:
     return np.zeros((6, 6))
 
 
+def _exact(cal: CameraCalibration) -> bool:
+    """A calibration stating rms_px = 0 and no parameter std or covariance: exact (synthetic)."""
+    quality = cal.extra.get("quality") or {}
+    return cal.rms_px == 0 and not quality.get("std") and quality.get("cov") is None
+
+
 def unstated_uncertainty(cal: CameraCalibration, board_W: np.ndarray | None) -> list[str]:
     """What of the calibration's uncertainty is unknown, so left out of the std: [], or names."""
-    quality = cal.extra.get("quality") or {}
-    if cal.rms_px == 0 and not quality.get("std") and quality.get("cov") is None:
-        return []  # an exact (synthetic) calibration
+    if _exact(cal):
+        return []
     missing = [] if _intrinsics_cov(cal).any() else ["intrinsics (quality.cov or quality.std)"]
     if board_W is None and not _stated_pose_cov(cal).any():
         missing.append("world pose (quality.pose_cov or quality.pose_std)")
@@ -98,9 +103,9 @@ def parameter_cov(cal: CameraCalibration, board_W: np.ndarray | None) -> np.ndar
     The one calibration covariance of the pipeline: the per-frame std here and the error
     budget's Monte Carlo (perturbed_calibration) both use it.
     """
-    quality = cal.extra.get("quality") or {}
-    if cal.rms_px == 0 and not quality.get("std") and quality.get("cov") is None:
+    if _exact(cal):
         return np.zeros((15, 15))
+    quality = cal.extra.get("quality") or {}
     Sk = _intrinsics_cov(cal)
     S = np.zeros((15, 15))
     S[6:, 6:] = Sk
