@@ -23,7 +23,7 @@ from pipeline.errors import StageError
 from pipeline.frames import frame_index, open_frames
 from pipeline.platform_log import read_platform_log
 from pipeline.reconstruct import reconstruct
-from pipeline.reconstruct_inputs import measurement_rows, pixel_noise_guess
+from pipeline.reconstruct_inputs import measurement_rows, nominal_k, pixel_noise_guess
 from pipeline.reconstruct_std import board_corners, perturbed_calibration
 from pipeline.report.artifacts import Results, angle_matrix, load_results, platform_motion, residuals
 from pipeline.session import ANGLES, Session
@@ -128,7 +128,7 @@ def nominal_index(index: pd.DataFrame, frame_interval_s: float) -> pd.DataFrame:
     1000, timestamps from 0 s) gets the indices of its times, where the reconstruction's grid
     is (pipeline/reconstruct_inputs.build_timeline). A second frame nearest the same k is left out.
     """
-    k = np.rint(index["t_s"].to_numpy(float) / frame_interval_s).astype(np.int64)
+    k = nominal_k(index["t_s"].to_numpy(float), frame_interval_s)
     return index.assign(frame=k).drop_duplicates("frame").reset_index(drop=True)
 
 

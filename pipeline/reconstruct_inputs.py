@@ -36,7 +36,13 @@ class Timeline:
 
     def grid_row(self, event: int, frame_interval_s: float) -> int:
         """The grid row nearest to an event's time."""
-        return int(np.rint(self.times[event] / frame_interval_s)) - int(self.grid_k[0])
+        return int(nominal_k(self.times[event], frame_interval_s)) - int(self.grid_k[0])
+
+
+def nominal_k(t_s, frame_interval_s: float):
+    """k of the nominal frame time k * frame_interval_s nearest each t_s (int64, same shape): the frame
+    counter when t_s = counter * interval, also where a camera's counters start elsewhere than its clock."""
+    return np.rint(np.asarray(t_s, float) / frame_interval_s).astype(np.int64)
 
 
 def measurement_rows(session: Session, tracks: pd.DataFrame, cameras: list[str], use_pivot: bool) -> pd.DataFrame:
@@ -71,7 +77,7 @@ def build_timeline(rows: pd.DataFrame, all_times: np.ndarray, frame_interval_s: 
     """
     t_all = np.asarray(all_times, float)
     t_all = t_all[np.isfinite(t_all)]
-    k = np.arange(int(np.rint(t_all.min() / frame_interval_s)), int(np.rint(t_all.max() / frame_interval_s)) + 1)
+    k = np.arange(nominal_k(t_all.min(), frame_interval_s), nominal_k(t_all.max(), frame_interval_s) + 1)
     grid_t = k * frame_interval_s
     t, cam, frame = (rows[c].to_numpy() for c in ("t_s", "cam", "frame"))
     new = np.ones(len(rows), bool)
