@@ -12,7 +12,12 @@ the angles, and its z = (value - truth) / std is summarised per angle (rms z, co
   true calibrations and the UKF + RTS smoother (no tracker, no calibration error);
 * ``truth + white``: truth.csv + ANGLE_NOISE_DEG white noise (no reconstruction at all).
 
-docs/fit.md ("Limits") quotes the result: the std is honest on white angle noise and too
+``--twin-draws B`` also refits B track-level twins of each run's *fitted* motion (the error
+budget's exact projections + the session's pixel noise, through the session's calibrations
+and the UKF + RTS smoother) and prints the twins' damping spread against the reported std
+and their mean shift from the fitted value (the reconstruction's bias on the damping).
+
+docs/fit.md ("Limits") quotes the results: the std is honest on white angle noise and too
 small by the same factor from the reconstruction's own error on exact pixels onwards.
 """
 
@@ -30,7 +35,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from calibration.io import load_calibration  # noqa: E402
 from pipeline.fit import fit_session  # noqa: E402
+from pipeline.error_budget import build_twin, session_pixel_noise  # noqa: E402
 from pipeline.error_budget_twin import Twin, exact_tracks  # noqa: E402
+from pipeline.report.artifacts import load_results  # noqa: E402
 from pipeline.reconstruct import reconstruct  # noqa: E402
 from pipeline.session import ANGLES, load_session  # noqa: E402
 from pipeline.synth.generate import scenario_motion  # noqa: E402
@@ -72,26 +79,53 @@ def angle_versions(seed: Path, rng) -> tuple[object, dict, dict]:
     return session, versions, dict(zip(ANGLES, damping))
 
 
-def damping_z(session, angles: pd.DataFrame, truth: dict) -> list[float]:
+def damping_fit(session, angles: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """The fitted damping (4,) and its reported std (4,), theta1 psi1 theta2 psi2."""
     params = fit_session(session, angles, None, None).to_json()["parameters"]
-    return [(params[f"rig.damping.{a}_n_m_s"]["value"] - truth[a]) / params[f"rig.damping.{a}_n_m_s"]["std"]
-            for a in ANGLES]
+    rows = [params[f"rig.damping.{a}_n_m_s"] for a in ANGLES]
+    return np.array([r["value"] for r in rows]), np.array([r["std"] for r in rows])
+
+
+def damping_z(session, angles: pd.DataFrame, truth: dict) -> list[float]:
+    value, std = damping_fit(session, angles)
+    return list((value - np.array([truth[a] for a in ANGLES])) / std)
+
+
+def twin_draws(seed: Path, draws: int, rng) -> tuple[np.ndarray, np.ndarray]:
+    """(spread / reported std, mean shift / reported std), (4,) each, of the damping refitted
+    from `draws` track-level twins of the run's fitted motion."""
+    session = load_session(seed / "session" / "session.toml")
+    res = load_results(seed / "results", session)
+    value, std = damping_fit(session, res.aligned)
+    twin, _ = build_twin(session, res, np.inf)
+    sigma = session_pixel_noise(session, res.tracks, twin.calibrations)
+    fits = np.array([damping_fit(session, reconstruct(session, exact_tracks(twin, sigma_px=sigma, rng=rng),
+                                                      twin.calibrations).angles)[0] for _ in range(draws)])
+    return fits.std(axis=0, ddof=1) / std, (fits.mean(axis=0) - value) / std
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("folder", type=Path, help="a bench_honesty.py --out folder")
+    parser.add_argument("--twin-draws", type=int, default=0, help="twins refitted per seed (0: none)")
     args = parser.parse_args()
     rng = np.random.default_rng(3)
     z: dict[str, list] = {}
+    twins = []
     for seed in sorted(args.folder.glob("seed_*")):
         session, versions, truth = angle_versions(seed, rng)
         for name, angles in versions.items():
             z.setdefault(name, []).append(damping_z(session, angles, truth))
+        if args.twin_draws > 1:
+            twins.append(twin_draws(seed, args.twin_draws, rng))
     for name, rows in z.items():
         arr = np.array(rows)
         print(f"{name:17s} rms z {' / '.join(f'{v:.2f}' for v in np.sqrt((arr ** 2).mean(axis=0)))}"
               f"  (theta1 psi1 theta2 psi2), beyond 2: {int((np.abs(arr) > 2).sum())} of {arr.size}")
+    if twins:
+        spread, shift = (np.array(v) for v in zip(*twins))
+        print(f"twins: spread / std median {' / '.join(f'{v:.2f}' for v in np.median(spread, axis=0))}, "
+              f"mean shift / std median {' / '.join(f'{v:+.2f}' for v in np.median(shift, axis=0))}")
 
 
 if __name__ == "__main__":

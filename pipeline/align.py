@@ -191,8 +191,9 @@ def _coarse_offset(tracks: list[_Track], platform_log: PlatformLog, centre_s: fl
             count += k
             cov, var_p, var_t = cov + k * cv, var_p + k * vp, var_t + k * vt
     valid = count >= MIN_COVER * n_total
-    if not valid.any():
-        check_coverage(platform_log, s0 / scale, (s0 + (n - 1) * GRID_DT) / scale, centre_s, drift_ppm, MIN_COVER)
+    if not valid.any():  # say how much the best-covering offset covers, not the search centre
+        best_s = centre_s - search_s + GRID_DT * int(np.argmax(count))
+        check_coverage(platform_log, s0 / scale, (s0 + (n - 1) * GRID_DT) / scale, best_s, drift_ppm, MIN_COVER)
         raise StageError(f"{platform_log.label()}: the log covers the video at no offset within "
                          f"{centre_s:g} ± {search_s:g} s ([alignment] offset_s, search_s)")
     r = np.where(valid, cov / np.sqrt(np.maximum(var_p * var_t, 1e-300)), -np.inf)

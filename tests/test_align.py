@@ -94,7 +94,8 @@ def test_periodic_excitation_is_ambiguous(tmp_path):
 
 def test_log_not_covering_the_video_names_the_file(tmp_path):
     session, tracks, plog = _setup(tmp_path, log_span=(-30.0, 5.0))
-    with pytest.raises(DataError, match=r"platform\.csv.*does not cover camera time"):
+    # the best offset within 0 +- 20 s (-20 s) covers 25 of the 30 s; the search centre only 5 s
+    with pytest.raises(DataError, match=r"platform\.csv.*does not cover camera time.*offset -20\.0.*covered 83 %"):
         estimate_alignment(session, tracks, {"cam0": synth.camera()}, plog)
 
 

@@ -169,3 +169,12 @@ def test_calibration_json_lens_models():
     assert len(calibration_from_json({**base, "dist": [0.1] * 5 + [0.0] * 3}).dist) == 5  # zero extras: 5
     with pytest.raises(DataError, match=r"cam0.json: key 'dist' has 6 numbers"):
         calibration_from_json({**base, "dist": [0.1] * 6}, "cam0.json")
+
+
+def test_calibration_json_without_rms_is_written_as_null(tmp_path):
+    """No rms_px in the file: the written calibration says unknown (null), never a made-up number."""
+    from calibration.io import calibration_from_json
+    cal = calibration_from_json({"K": K.tolist(), "dist": [0.0] * 5, "rvec": [0.1, -0.2, 0.05],
+                                 "tvec": [0.0, 0.1, 2.0], "image_size": list(SIZE)}, "cam0.json")
+    save_calibration(cal, tmp_path / "cam0.json")
+    assert json.loads((tmp_path / "cam0.json").read_text())["rms_px"] is None
