@@ -42,6 +42,7 @@ TUNE_EVENTS = 200  # events used to tune the noise (about 3 s of two cameras)
 BURN_IN_EVENTS = 30  # events after the start left out of the likelihood (initial transient)
 P0_ANGLE_STD = np.radians([2.0, 60.0, 600.0])  # prior std of the angles (rad), rates, accelerations
 P0_PIVOT_STD = (0.3, 0.2, 1.0)  # and of dA (m; the platform can move A by tens of cm), its rate (m/s), acceleration (m/s^2)
+COVER_BRANCH_RAD = 3 * P0_ANGLE_STD[0]  # the start's prior covers the other ray-sphere branch when nearer than this
 
 
 @dataclass
@@ -203,8 +204,11 @@ def _initial_state(g, cal: CameraCalibration, A: np.ndarray, layout: StateLayout
     for d in range(layout.order):  # prior std of each derivative: a pendulum of unknown phase
         std[layout.block(d)][layout.angles] = P0_ANGLE_STD[d]
         std[layout.block(d)][layout.offset] = P0_PIVOT_STD[d]
-    # a camera nearly level with a marker leaves its depth ambiguous: cover the other branch
-    std[layout.angles] = np.hypot(std[layout.angles], 0.5 * spread[: layout.n_angles])
+    # a camera nearly level with a marker leaves its depth ambiguous: cover the other branch when it is
+    # near; a far one is a separate solution, and a prior straddling both would put the unscented mean
+    # between them (one camera 17 deg apart: 1 s of 4-deg errors and restarts before it settled)
+    spread = spread[: layout.n_angles]
+    std[layout.angles] = np.hypot(std[layout.angles], 0.5 * np.where(spread < COVER_BRANCH_RAD, spread, 0.0))
     return x0, np.diag(std**2)
 
 

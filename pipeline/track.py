@@ -32,7 +32,7 @@ from pipeline.progress import progress
 from pipeline.session import Session
 from pipeline.track_centre import contrast_centroid, edge_signal_bright, silhouette_centre
 from pipeline.track_detect import Blob, bright_score, color_reference, color_score, crop, find_blobs, full_scale
-from pipeline.track_identify import (MarkerPrior, assign, blob_problem, blob_quality, cable_limits,
+from pipeline.track_identify import (MarkerPrior, assign, blob_problem, blob_quality, cable_limits, merge_blob,
                                      cable_violations, marker_priors)
 
 log = logging.getLogger(__name__)
@@ -137,27 +137,29 @@ class CameraTracker:
                 log.warning("camera '%s': grey frames: colour markers cannot be seen", self.camera)
                 self._warned_grey = True
             return {name: (np.nan, np.nan, 0.0, "missing") for name in names}
-        preds, reach, good, bad = {}, {}, [], []
+        preds, reach, blobs = {}, {}, []
         for name in names:
             preds[name], reach[name], box = self.predict(name, frame.t_s)
             for blob in self._detect(image, box, name):
-                if any(abs(blob.u - b.u) < 1 and abs(blob.v - b.v) < 1 for b, _ in good + bad):
-                    continue  # the same blob seen from two markers' boxes
-                problem = blob_problem(blob, self.priors[name])
-                (bad if problem else good).append((blob, problem))
-        chosen = assign(names, [b for b, _ in good], preds, reach)
+                merge_blob(blobs, blob)
+        # a blob's problem depends on the marker it is taken for (look-alikes differ in size)
+        problems = {name: [blob_problem(b, self.priors[name]) for b in blobs] for name in names}
+        chosen = assign(names, blobs, preds, reach, {n: [p is None for p in problems[n]] for n in names})
         out = {}
         for name in names:
             if name in chosen:
-                blob = good[chosen[name]][0]
+                blob = blobs[chosen[name]]
                 u, v = self._centre(image, blob, name)
                 out[name] = (u, v, blob_quality(blob, self.priors[name]), "ok")
                 continue
-            near = [(b, p) for b, p in bad if np.hypot(b.u - preds[name][0], b.v - preds[name][1]) <= reach[name]]
+            taken = set(chosen.values())
+            near = [i for i, b in enumerate(blobs) if problems[name][i] and i not in taken
+                    and np.hypot(b.u - preds[name][0], b.v - preds[name][1]) <= reach[name]]
             if near:
-                blob, problem = min(near, key=lambda bp: np.hypot(bp[0].u - preds[name][0], bp[0].v - preds[name][1]))
-                log.debug("camera '%s' frame %d marker '%s': rejected, %s", self.camera, frame.counter, name, problem)
-                out[name] = (blob.u, blob.v, blob_quality(blob, self.priors[name]), "rejected")
+                i = min(near, key=lambda j: np.hypot(blobs[j].u - preds[name][0], blobs[j].v - preds[name][1]))
+                log.debug("camera '%s' frame %d marker '%s': rejected, %s", self.camera, frame.counter, name,
+                          problems[name][i])
+                out[name] = (blobs[i].u, blobs[i].v, blob_quality(blobs[i], self.priors[name]), "rejected")
             else:
                 out[name] = (np.nan, np.nan, 0.0, "missing")
         return out

@@ -131,11 +131,28 @@ def blob_quality(blob: Blob, prior: MarkerPrior) -> float:
     return float(np.clip(blob.score * np.sqrt(min(ratio, 1.0 / ratio)) / blob.elongation, 0.0, 1.0))
 
 
-def assign(names: list[str], blobs: list[Blob], predictions: dict, search_px: dict) -> dict[str, int]:
+def merge_blob(blobs: list[Blob], blob: Blob) -> None:
+    """Add blob to blobs unless it is one already there, seen from another marker's search box.
+
+    A box that cuts a blob moves its centroid by up to a radius, so "the same blob" is a
+    centre within the larger radius of an earlier one (two markers overlapping that much are
+    one blob in the image too); the larger (less cut) of the two is kept.
+    """
+    for i, old in enumerate(blobs):
+        if np.hypot(blob.u - old.u, blob.v - old.v) < max(blob.radius, old.radius, 1.0):
+            if blob.area > old.area:
+                blobs[i] = blob
+            return
+    blobs.append(blob)
+
+
+def assign(names: list[str], blobs: list[Blob], predictions: dict, search_px: dict,
+           usable: dict | None = None) -> dict[str, int]:
     """Blob index per marker name, by least total cost; markers without a blob in reach are left out.
 
-    predictions: name -> (2,) px; search_px: name -> reach (px). The cost is the squared
-    distance to the prediction in units of the reach.
+    predictions: name -> (2,) px; search_px: name -> reach (px); usable: name -> (B,) bool,
+    the blobs that can be that marker (default: all). The cost is the squared distance to
+    the prediction in units of the reach.
     """
     if not names or not blobs:
         return {}
@@ -143,7 +160,8 @@ def assign(names: list[str], blobs: list[Blob], predictions: dict, search_px: di
     cost = np.full((len(names), len(blobs)), 1e6)
     for i, name in enumerate(names):
         d = np.linalg.norm(uv - predictions[name], axis=1) / search_px[name]
-        cost[i] = np.where(d <= 1.0, d ** 2, 1e6)
+        ok = (d <= 1.0) & (np.asarray(usable[name], bool) if usable else True)
+        cost[i] = np.where(ok, d ** 2, 1e6)
     rows, cols = linear_sum_assignment(cost)
     return {names[r]: int(c) for r, c in zip(rows, cols) if cost[r, c] < 1e6}
 

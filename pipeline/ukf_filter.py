@@ -62,7 +62,7 @@ class FilterSetup:
     sigma_px: np.ndarray
     gate_chi2: float = 18.42  # chi-square 2 dof, P = 1e-4 of rejecting a good marker
     reinit: Callable | None = None  # Group -> (x, P): restart from that frame's pixels (ray casting)
-    lost_after: int = 8  # consecutive camera frames with every marker gated = lost
+    lost_after: int = 8  # consecutive camera frames in which a marker is gated = lost
     reinit_gap_s: float = 0.5  # no marker accepted for this long (a gap) restarts too
     wrong_branch: Callable | None = None  # (Group, x) -> True when x is on the mirror branch of that frame's rays
 
@@ -108,7 +108,7 @@ def run_filter(setup: FilterSetup, q_angle: float, q_pivot: float, stop: int | N
     run = FilterRun(np.zeros((E, n)), np.zeros((E, n, n)), np.zeros((E, n, n)), np.zeros((E, n, n)), {})
     x, P = setup.x0.copy(), setup.P0.copy()
     model = _transition_cache(setup.layout, q_angle, q_pivot)
-    lost, last_ok = 0, setup.times[0]
+    gated_in_a_row, last_ok = {}, setup.times[0]  # role -> its camera frames gated since it last passed
     for e in range(E):
         if e > 0:
             F, Q = run.Fs[e - 1], run.Qs[e - 1] = model(setup.times[e] - setup.times[e - 1])
@@ -121,13 +121,17 @@ def run_filter(setup: FilterSetup, q_angle: float, q_pivot: float, stop: int | N
             # one: an angle a single camera barely sees keeps a wide std legitimately.
             x, P = _restart_if(setup.times[e] - last_ok > setup.reinit_gap_s, setup, g, x, P, run)
             x, P = _update(setup, x, P, g, run, e >= burn_in)
-            if run.accepted[g.index].any():
-                lost, last_ok = 0, setup.times[e]
-            else:
-                lost += 1
-            # every marker gated for a while: the state is on a wrong branch, restart from the pixels
-            x, P = _restart_if(lost >= setup.lost_after, setup, g, x, P, run)
-            lost = 0 if lost >= setup.lost_after else lost
+            accepted = run.accepted[g.index]
+            if accepted.any():
+                last_ok = setup.times[e]
+            gated_in_a_row.update({int(r): 0 if a else gated_in_a_row.get(int(r), 0) + 1
+                                   for r, a in zip(g.roles, accepted)})
+            # a marker gated in every camera for a while: the state is on a wrong branch (one camera
+            # sees a marker and its mirror image alike) or lost: restart from the pixels. Per marker:
+            # a hook still passing does not hold up a payload whose angles run away meanwhile.
+            lost = max(gated_in_a_row.values(), default=0) >= setup.lost_after
+            x, P = _restart_if(lost, setup, g, x, P, run)
+            gated_in_a_row = {} if lost else gated_in_a_row
             # one camera cannot tell a marker from its mirror image across the line of sight, where
             # the two branches meet the filter may cross over: restart on the lower branch
             x, P = _restart_if(setup.wrong_branch is not None and setup.wrong_branch(g, x), setup, g, x, P, run)

@@ -179,3 +179,30 @@ def test_blob_finder_on_empty_and_full_scores():
     (blob,) = find_blobs(np.ones((9, 11), np.float32), (2, 1))
     assert (blob.u, blob.v, blob.area, blob.score) == (7.0, 5.0, 99.0, 1.0)
     assert blob.elongation == pytest.approx(11 / 9)  # sqrt((120 + 1) / (80 + 1)): (n^2 - 1) / 12 + 1 / 12 per axis
+
+
+def test_a_blob_seen_from_two_search_boxes_is_one_blob():
+    """A box that cuts a blob moves its centroid (here 2 px): it is still that blob, kept whole, so two
+    look-alike markers cannot both take it (a payload passing a deck marker once did, for good)."""
+    from pipeline.track_detect import Blob
+    from pipeline.track_identify import merge_blob
+    whole = Blob(u=100.0, v=50.0, area=np.pi * 9.0**2, elongation=1.0, score=0.9)
+    cut = Blob(u=102.0, v=50.0, area=np.pi * 6.0**2, elongation=1.4, score=0.9)
+    other = Blob(u=125.0, v=50.0, area=np.pi * 4.0**2, elongation=1.0, score=0.7)
+    blobs: list = []
+    for b in (cut, whole, other, cut):
+        merge_blob(blobs, b)
+    assert blobs == [whole, other]
+
+
+def test_assignment_gives_a_marker_only_blobs_of_its_size():
+    """Look-alikes differ in size: a blob too large for the small marker goes to the large one,
+    even where it is nearer the small one's prediction."""
+    from pipeline.track_detect import Blob
+    from pipeline.track_identify import assign
+    blobs = [Blob(u=10.0, v=0.0, area=250.0, elongation=1.0, score=0.9)]
+    predictions = {"payload": np.array([30.0, 0.0]), "deck": np.array([12.0, 0.0])}
+    reach = {"payload": 40.0, "deck": 40.0}
+    assert assign(["payload", "deck"], blobs, predictions, reach) == {"deck": 0}
+    usable = {"payload": [True], "deck": [False]}
+    assert assign(["payload", "deck"], blobs, predictions, reach, usable) == {"payload": 0}

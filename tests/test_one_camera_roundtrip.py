@@ -1,0 +1,122 @@
+"""One grey camera, bright look-alike markers, a rolling platform: render -> track -> reconstruct.
+
+The issue's bar for one grey camera is 0.3 deg RMSE on every angle. Two faults once broke it
+on this setup (640 x 480 there, halved here): the payload's blob, cut by a deck marker's search
+box, was taken for that marker too, so the two swapped identities for good (payload 28 deg off);
+and the filter's start, whose prior straddled both ray-sphere intersections of a hook 17 deg from
+its mirror image, took a second to settle (4.7 deg RMSE over 6 s).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from calibration import load_calibration
+from pipeline.platform_log import read_platform_log
+from pipeline.reconstruct import reconstruct
+from pipeline.session import ANGLES, load_session
+from pipeline.synth import synthesize
+from pipeline.track import track_session
+
+SCENARIO = """
+[session]
+name = "one_grey_camera"
+frame_interval_s = 0.03
+[rig]
+hook_mass_kg = 20.0
+payload_mass_kg = 20.0
+main_cable_m = 1.0
+link_cable_m = 0.5
+suspension_point_m = [1.18, 0.0, 2.21]
+[rig.damping]
+theta1_n_m_s = 0.3
+psi1_n_m_s = 0.3
+theta2_n_m_s = 0.05
+psi2_n_m_s = 0.05
+[calibration.board]
+inner_corners = [9, 6]
+square_m = 0.06
+[[marker]]
+name = "hook"
+role = "hook"
+appearance = "bright"
+radius_m = 0.05
+[[marker]]
+name = "payload"
+role = "payload"
+appearance = "bright"
+radius_m = 0.05
+[[marker]]
+name = "boom_tip"
+role = "pivot"
+appearance = "bright"
+radius_m = 0.03
+[[marker]]
+name = "deck_1"
+role = "platform"
+position_m = [0.0, 0.6, 0.05]
+appearance = "bright"
+radius_m = 0.03
+[simulation]
+initial_deg = [10.0, 10.0, 10.0, 10.0]
+[simulation.excitation]
+sea_state = 5
+[synth]
+seed = 21
+duration_s = 4.0
+board_poses = 6
+[synth.platform_log]
+rate_hz = 100.0
+offset_s = 3.217
+drift_ppm = 40.0
+[synth.world_board]
+origin_m = [0.95, -0.4, 1.1]
+[[synth.camera]]
+name = "cam0"
+image_size = [320, 240]
+focal_px = [300.0, 300.0]
+dist = [-0.09, 0.03, -0.0002, 0.0005, 0.0]
+position_m = [3.6, -2.3, 1.7]
+look_at_m = [1.2, 0.0, 1.35]
+color = "gray"
+"""
+
+
+@pytest.fixture(scope="module")
+def one_camera(tmp_path_factory):
+    """The session, the true calibration, the tracks and the truth (tracked through the true camera)."""
+    root = tmp_path_factory.mktemp("one_camera")
+    (root / "s.toml").write_text(SCENARIO)
+    folder = synthesize(root / "s.toml", root / "session")
+    session = load_session(folder)
+    cals = {"cam0": load_calibration(folder / "truth" / "cam0.json")}
+    return folder, session, cals, track_session(session, cals)
+
+
+def test_look_alike_markers_keep_their_identity(one_camera):
+    """The payload's image passes near the (smaller) deck marker's: neither takes the other's blob."""
+    folder, session, cals, tracks = one_camera
+    truth = json.loads((folder / "truth" / "truth.json").read_text())
+    ok = tracks[tracks.status == "ok"]
+    deck = ok[ok.marker == "deck_1"][["u_px", "v_px"]].to_numpy()
+    payload = ok[ok.marker == "payload"]
+    assert len(payload) >= 0.95 * tracks.frame.nunique()
+    # the deck rides the platform (a few px of roll), the payload swings through tens of px
+    assert np.ptp(deck, axis=0).max() < 0.5 * np.ptp(payload[["u_px", "v_px"]].to_numpy(), axis=0).max()
+    assert truth["offset_s"] == 3.217
+
+
+def test_one_grey_camera_meets_the_accuracy_bar(one_camera):
+    folder, session, cals, tracks = one_camera
+    truth = pd.read_csv(folder / "truth" / "truth.csv")
+    alignment = {"method": "manual", "offset_s": 3.217, "drift_ppm": 40.0}
+    rec = reconstruct(session, tracks, cals, read_platform_log(session.platform.log), alignment)
+    joined = rec.angles.merge(truth, on="t_s", suffixes=("", "_true"))
+    err = np.array([joined[f"{a}_deg"] - joined[f"{a}_deg_true"] for a in ANGLES]).T
+    rmse = np.sqrt(np.mean(err**2, axis=0))
+    assert np.all(rmse <= 0.3), rmse
+    assert rec.info["n_reinit"] <= 2  # the payload crosses its mirror branch once here (restarted)
