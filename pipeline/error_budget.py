@@ -67,16 +67,38 @@ def estimate_error_budget(session: Session, results_dir: Path, *, twin_duration_
     cal_ms = [run(session, noisy(calibrations={c: perturbed_calibration(cal, rng, boards[c])
                                                for c, cal in twin.calibrations.items()}))
               for _ in range(calibration_draws)]
+    cal_mc = {a: calibration_rms([e[a] for e in cal_ms], e_noise[a]) for a in e0}
+    cal_record = record_calibration_rms(res.angles)
     sources = {
         "pixel_noise": excess(e_noise, e0),
-        "calibration": {a: calibration_rms([e[a] for e in cal_ms], e_noise[a]) for a in e0},
+        "calibration": {a: cal_record.get(a, cal_mc[a]) for a in e0},
         "sphere_bias": excess(e_clean, e0),
         "motion_blur": excess(run(session, noisy(blur=True)), e_noise),
         "timing_jitter": excess(run(session, noisy(jitter=True)), e_noise),
         "dropped_frames": excess(run(session, noisy(drops=True)), e_noise),
     }
     total = {a: float(np.hypot(e_full[a], sources["calibration"][a])) for a in e0}
-    return _budget_json(res, twin, window, total, sources, e_full, e0, sigma)
+    out = _budget_json(res, twin, window, total, sources, e_full, e0, sigma)
+    out["calibration_monte_carlo_deg"] = cal_mc
+    out["calibration_term"] = "linear, whole record" if cal_record else "monte carlo, twin window"
+    return out
+
+
+def record_calibration_rms(angles: pd.DataFrame) -> dict[str, float]:
+    """The calibration's RMS angle error (deg) over the whole record: the RMS of angles.csv's
+    ``*_std_calib_deg`` (the same covariance, propagated linearly at every frame); {} without them.
+
+    Why not the Monte Carlo alone: how much a calibration error moves an angle depends on where
+    the rig is in the images, which a moving platform changes over the record (sea5: 0.025 deg
+    rms over the twin's first 6 s, 0.05-0.09 deg later), and 8 draws scatter it by ~50 %. The
+    Monte Carlo over the twin window stays in the JSON as the check on the linearisation.
+    """
+    out = {}
+    for a in ANGLES:
+        column = f"{a}_std_calib_deg"
+        if column in angles and np.isfinite(angles[column]).any():
+            out[a] = float(np.sqrt(np.nanmean(angles[column].to_numpy(float) ** 2)))
+    return out
 
 
 def calibration_rms(draw_rms: list[float], noise_rms: float) -> float:
@@ -186,7 +208,7 @@ def _budget_json(res: Results, twin: Twin, window, total, sources, e_full, e0, s
         "method": ("closed-loop twin: the " + ("fitted simulation" if res.simulation is not None else "measured angles")
                    + " re-rendered through the session's calibrated cameras at its own frame times and exposure, "
                    "tracked and reconstructed by the pipeline; total = image twin (pixel noise topped up to the "
-                   "session's tracking noise) with calibration Monte Carlo added in quadrature; each source = "
+                   "session's tracking noise) with the calibration term added in quadrature; each source = "
                    "excess RMS of that effect alone over its reference run (docs/error-budget.md)"),
         "twin_duration_s": float(window[1] - window[0]),
         "twin_window_s": [float(window[0]), float(window[1])],

@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 
 from fake_results import DT, cameras, write_session
-from pipeline.error_budget import calibration_rms, estimate_error_budget
+from pipeline.error_budget import calibration_rms, estimate_error_budget, record_calibration_rms
 from pipeline.error_budget_twin import Twin, exact_tracks, render_twin
 from pipeline.io_utils import write_csv_atomic, write_json_atomic
 from pipeline.platform_log import read_platform_log
@@ -87,6 +87,7 @@ def test_budget_predicts_the_actual_error_within_1_5x(synthetic_run):
     assert set(budget["angles"]["theta1"]["sources"]) == {"pixel_noise", "calibration", "sphere_bias",
                                                           "motion_blur", "timing_jitter", "dropped_frames"}
     assert budget["angles"]["theta1"]["sources"]["calibration"] == 0.0  # rms_px 0: an exact calibration
+    assert budget["calibration_term"] == "linear, whole record" and budget["calibration_monte_carlo_deg"]["theta1"] == 0.0
     assert budget["n_frames"] == sum(N_FRAMES - 4 for _ in session.cameras)
     assert budget["measurement_share"] == {}  # no fit: nothing to compare with
     json.dumps(budget)  # JSON-serialisable as is
@@ -133,3 +134,16 @@ def test_calibration_term_is_robust_to_a_failed_draw():
     assert calibration_rms(list(draws), noise) == pytest.approx(s, rel=0.05)
     few = list(draws[:7]) + [13.9]  # one draw whose reconstruction failed
     assert calibration_rms(few, noise) < 3 * s
+
+
+def test_calibration_term_covers_the_whole_record():
+    """A moving platform changes how much a calibration error moves the angles over the record
+    (sea5: 0.025 deg over the first 6 s, up to 0.09 deg later): the term is the RMS of the
+    angles' own calibration std over every frame, not over the twin's window."""
+    t = np.arange(0.0, 30.0, 0.03)
+    angles = pd.DataFrame({"t_s": t, "theta1_std_calib_deg": np.where(t < 6.0, 0.02, 0.08),
+                           "psi1_std_calib_deg": np.nan})
+    term = record_calibration_rms(angles)
+    assert term["theta1"] == pytest.approx(np.sqrt(0.2 * 0.02**2 + 0.8 * 0.08**2), rel=0.01)
+    assert "psi1" not in term  # a column without numbers (a single pendulum's payload) gives no term
+    assert record_calibration_rms(angles[["t_s"]]) == {}  # another tool's angles.csv: the Monte Carlo is used
