@@ -34,7 +34,7 @@ from pipeline.session import Camera
 log = logging.getLogger(__name__)
 
 VIDEO_SUFFIXES = (".avi", ".mkv", ".mp4", ".mov")
-_FRAME_RE = re.compile(r"^frame_(\d+)\.png$")
+_FRAME_RE = re.compile(r"^frame_(\d+)\.png$", re.IGNORECASE)  # any digit count; .PNG too
 _AHEAD = 16  # frames decoded ahead of the consumer
 
 
@@ -62,7 +62,8 @@ def _read_timestamps(path: Path) -> pd.DataFrame:
     return pd.DataFrame({"frame": ts["frame"].astype(np.int64), "t_s": ts["t_s"].astype(float)})
 
 
-def _png_files(folder: Path) -> dict[int, Path]:
+def png_frame_files(folder: Path) -> dict[int, Path]:
+    """{counter: path} of the frame_NNNNNN.png files in folder, by counter."""
     files = {}
     for p in folder.iterdir():
         m = _FRAME_RE.match(p.name)
@@ -99,7 +100,7 @@ def frame_index(camera: Camera, frame_interval_s: float) -> pd.DataFrame:
     kind = _source_kind(camera)
     ts = _read_timestamps(camera.timestamps) if camera.timestamps is not None else None
     if kind == "png":
-        counters = np.fromiter(_png_files(camera.source).keys(), dtype=np.int64)
+        counters = np.fromiter(png_frame_files(camera.source).keys(), dtype=np.int64)
         if len(counters) == 0:
             raise DataError(f"camera '{camera.name}': {camera.source}: no frame_NNNNNN.png files")
         times = counters * frame_interval_s
@@ -196,7 +197,7 @@ class FrameSource:
             yield from self._iter_video(rows)
 
     def _iter_png(self, rows) -> Iterator[Frame]:
-        files = _png_files(self.camera.source)
+        files = png_frame_files(self.camera.source)
         with ThreadPoolExecutor(max_workers=self.workers) as pool:
             pending: deque = deque()
             rows = iter(rows)

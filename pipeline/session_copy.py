@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.errors import InputError
-from pipeline.frames import VIDEO_SUFFIXES
+from pipeline.frames import VIDEO_SUFFIXES, png_frame_files
 from pipeline.io_utils import write_csv_atomic
 from pipeline.session import load_session
 
@@ -36,7 +36,7 @@ def shortened_copy(src: Path, dest: Path, duration_s: float) -> Path:
     if dest.exists():
         raise InputError(f"{dest}: already exists; give a new folder for the shortened copy")
     session = load_session(src)
-    shutil.copytree(src, dest, ignore=shutil.ignore_patterns("results", "truth", "*.png"))
+    shutil.copytree(src, dest, ignore=shutil.ignore_patterns("results", "truth", "*.png", "*.PNG"))
     for path in src.rglob("*.png"):  # board and calibration images outside camera folders
         if not any(path.parent == cam.source for cam in session.cameras):
             _copy(path, dest / path.relative_to(src))
@@ -85,7 +85,6 @@ def _copy_frames(folder: Path, target: Path, timestamps: Path | None, frame_inte
     if timestamps is not None:
         table = pd.read_csv(timestamps)
         times = dict(zip(table["frame"].astype(int), table["t_s"].astype(float)))
-    for frame in sorted(folder.glob("frame_*.png")):
-        counter = int(frame.stem.split("_")[1])
+    for counter, frame in png_frame_files(folder).items():
         if times.get(counter, counter * frame_interval_s) < duration_s:
             _copy(frame, target / frame.name)

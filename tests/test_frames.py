@@ -39,6 +39,18 @@ def test_png_counters_and_default_times(tmp_path):
     assert frames[2].image[0, 0] == 14  # the third file written, whatever its counter
 
 
+def test_png_names_with_any_digit_count_and_upper_case(tmp_path):
+    """frame_NNNNNN.png: the counter is the digits, however many; .PNG is a PNG too."""
+    folder = tmp_path / "cam0"
+    folder.mkdir()
+    for name, img in zip(["frame_0000007.PNG", "frame_12.png", "frame_1234567.png"], _frames(3)):
+        cv2.imwrite(str(folder / name), img)
+    (folder / "frame_notes.png").write_text("not a frame")
+    cam = Camera(name="cam0", source=folder, timestamps=None)
+    assert frame_index(cam, 0.1)["frame"].tolist() == [7, 12, 1234567]
+    assert [f.image[0, 0] for f in open_frames(cam, 0.1)] == [0, 7, 14]
+
+
 def test_png_timestamps_and_sixteen_bit_kept(tmp_path):
     cam = _png_camera(tmp_path / "cam0", _frames(3, np.uint16), [5, 6, 8], [1.001, 1.034, 1.101])
     source = open_frames(cam, 0.03)
