@@ -42,7 +42,7 @@ TUNE_EVENTS = 200  # events used to tune the noise (about 3 s of two cameras)
 BURN_IN_EVENTS = 30  # events after the start left out of the likelihood (initial transient)
 P0_ANGLE_STD = np.radians([2.0, 60.0, 600.0])  # prior std of the angles (rad), rates, accelerations
 P0_PIVOT_STD = (0.3, 0.2, 1.0)  # and of dA (m; the platform can move A by tens of cm), its rate (m/s), acceleration (m/s^2)
-COVER_BRANCH_RAD = 3 * P0_ANGLE_STD[0]  # the start's prior covers the other ray-sphere branch when nearer than this
+COVER_BRANCH_RAD = 3 * P0_ANGLE_STD[0]  # one camera: the start's prior covers the other ray-sphere branch nearer than this
 
 
 @dataclass
@@ -100,7 +100,13 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
     h = MarkerProjector([calibrations[c] for c in cameras], layout, rig.main_cable_m,
                         rig.link_cable_m if has_payload else None, radii, sphere_correction)
     def start_from(g):
-        return _initial_state(g, calibrations[cameras[g.cam]], A_nom[g.event], layout, rig)
+        starts = _branch_starts(g, calibrations[cameras[g.cam]], A_nom[g.event], layout, rig, len(cameras) > 1)
+        others = _simultaneous_groups(timeline, g, 0.5 * session.frame_interval_s)
+        if len(starts) == 1 or not others:
+            return starts[0]  # one camera: the lower intersections (see _branch_check)
+        # the other cameras' pixels of the same moment tell a marker from its mirror image
+        return min(starts, key=lambda s: sum(float(np.sum((h(s[0][None], A_nom[o.event], o.cam, o.roles)[0] - o.z) ** 2))
+                                             for o in others))
 
     x0, P0 = start_from(next(g for g in timeline.groups if 0 in g.roles))
     setup = FilterSetup(timeline.times, timeline.groups_at, A_nom, h, layout, x0, P0,
@@ -192,23 +198,57 @@ def _branch_check(h: MarkerProjector, cal: CameraCalibration, A_nom: np.ndarray)
     return wrong
 
 
-def _initial_state(g, cal: CameraCalibration, A: np.ndarray, layout: StateLayout, rig):
-    """x0 (n,), P0 (n, n) from one camera frame g that saw the hook, by ray casting (rates 0)."""
+def _branch_starts(g, cal: CameraCalibration, A: np.ndarray, layout: StateLayout, rig,
+                   other_cameras: bool) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Starts (x0 (n,), P0 (n, n)) from one camera frame g that saw the hook, by ray casting
+    (rates 0): the lower ray-sphere intersections first, then each plausible upper one (hook,
+    payload); other_cameras: more cameras will see the markers too."""
     uv = g.z.reshape(-1, 2)
     roles = list(g.roles)
-    q, spread = initial_angles(cal, uv[roles.index(0)], uv[roles.index(1)] if 1 in roles else None, A,
-                               rig.main_cable_m, rig.link_cable_m)
+    args = (cal, uv[roles.index(0)], uv[roles.index(1)] if 1 in roles else None, A, rig.main_cable_m,
+            rig.link_cable_m)
+    starts = []
+    for hook_upper in (False, True):
+        q, spread = initial_angles(*args, upper=(hook_upper, False))
+        if hook_upper and not spread[:2].any():
+            break  # the hook's other intersection is no plausible swing
+        starts.append(_initial_state(q, spread, layout, other_cameras))
+        if spread[2:layout.n_angles].any():  # the payload's other intersection about this hook position
+            starts.append(_initial_state(initial_angles(*args, upper=(hook_upper, True))[0], spread, layout,
+                                         other_cameras))
+    return starts
+
+
+def _simultaneous_groups(timeline: Timeline, g, max_dt: float) -> list:
+    """The other cameras' groups within max_dt (s) of group g's time (the same moment)."""
+    t, out = timeline.times[g.event], []
+    for e in range(g.event, -1, -1):
+        if t - timeline.times[e] > max_dt:
+            break
+        out += [o for o in timeline.groups_at[e] if o.cam != g.cam]
+    for e in range(g.event + 1, len(timeline.times)):
+        if timeline.times[e] - t > max_dt:
+            break
+        out += [o for o in timeline.groups_at[e] if o.cam != g.cam]
+    return out
+
+
+def _initial_state(q: np.ndarray, spread: np.ndarray, layout: StateLayout,
+                   other_cameras: bool) -> tuple[np.ndarray, np.ndarray]:
+    """x0 (n,), P0 (n, n) at angles q (4,) rad, rates 0, with the ray-sphere branches' spread (4,) rad."""
     x0 = np.zeros(layout.n)
     x0[layout.angles] = q[: layout.n_angles]
     std = np.zeros(layout.n)
     for d in range(layout.order):  # prior std of each derivative: a pendulum of unknown phase
         std[layout.block(d)][layout.angles] = P0_ANGLE_STD[d]
         std[layout.block(d)][layout.offset] = P0_PIVOT_STD[d]
-    # a camera nearly level with a marker leaves its depth ambiguous: cover the other branch when it is
-    # near; a far one is a separate solution, and a prior straddling both would put the unscented mean
-    # between them (one camera 17 deg apart: 1 s of 4-deg errors and restarts before it settled)
+    # one camera leaves a marker's depth ambiguous between two ray-sphere intersections: the prior covers
+    # the other one. With more cameras always (their pixels settle what is left within a frame or two);
+    # alone only when it is near: a far one is a separate solution, and a prior straddling both put the
+    # unscented mean between them (one camera, branches 17 deg apart: 1 s of 4-deg errors and restarts)
     spread = spread[: layout.n_angles]
-    std[layout.angles] = np.hypot(std[layout.angles], 0.5 * np.where(spread < COVER_BRANCH_RAD, spread, 0.0))
+    covered = spread if other_cameras else np.where(spread < COVER_BRANCH_RAD, spread, 0.0)
+    std[layout.angles] = np.hypot(std[layout.angles], 0.5 * covered)
     return x0, np.diag(std**2)
 
 

@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit
 
 from calibration.io import CameraCalibration
-from pipeline.model.geometry import rig_points, swing_angles
+from pipeline.model.geometry import rig_points, swing_angles, swing_direction
 from pipeline.model.nbkin import NJ, swing_frame
 
 ROLES = ("hook", "payload", "pivot")  # measurement roles, indexed 0, 1, 2 in groups
@@ -226,24 +226,27 @@ def ray_sphere_below(origin: np.ndarray, d: np.ndarray, centre: np.ndarray, radi
 
 
 def initial_angles(cal: CameraCalibration, uv_hook: np.ndarray, uv_payload: np.ndarray | None,
-                   A: np.ndarray, L1: float, L2: float | None) -> tuple[np.ndarray, np.ndarray]:
+                   A: np.ndarray, L1: float, L2: float | None,
+                   upper: tuple[bool, bool] = (False, False)) -> tuple[np.ndarray, np.ndarray]:
     """Angles q (4,) rad from one camera's hook (2,) and payload (2,) pixels by ray casting, and
     their ambiguity (4,) rad: |q(lower) - q(upper)| where the upper intersection is a plausible
     swing too (all angles below PLAUSIBLE_RAD), else 0.
 
     The hook lies on the sphere of radius L1 about A, the payload on that of radius L2
-    about the hook; the lower intersection is taken. A camera nearly level with a marker
-    sees both intersections close together (the depth is then barely observable), which
-    the ambiguity reports. A missing payload gives theta2 = psi2 = 0, ambiguity 0.
+    about the hook; the lower intersection is taken, or the upper one for the markers that
+    ``upper`` (hook, payload) names, where it is plausible. A camera nearly level with a
+    marker sees both intersections close together (the depth is then barely observable),
+    which the ambiguity reports. A missing payload gives theta2 = psi2 = 0, ambiguity 0.
     """
     q, spread = np.zeros(4), np.zeros(4)
     origin, d = pixel_rays(cal, uv_hook)
     M, M_up = (p[0] for p in ray_sphere_roots(origin, d, A, L1))
-    q[:2], spread[:2] = _branch_angles(M - A, M_up - A)
+    q[:2], spread[:2] = _branch_angles(M - A, M_up - A, upper[0])
     if uv_payload is not None and L2 is not None:
+        M = A + L1 * swing_direction(*q[:2])
         origin, d = pixel_rays(cal, uv_payload)
         K, K_up = (p[0] for p in ray_sphere_roots(origin, d, M, L2))
-        q[2:], spread[2:] = _branch_angles(K - M, K_up - M)
+        q[2:], spread[2:] = _branch_angles(K - M, K_up - M, upper[1])
     return q, spread
 
 
@@ -261,9 +264,10 @@ def on_upper_branch(cal: CameraCalibration, uv: np.ndarray, centre: np.ndarray, 
 PLAUSIBLE_RAD = math.radians(45.0)  # an upper intersection swinging further than this is not a candidate
 
 
-def _branch_angles(lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Swing angles (2,) of the lower branch (3,) and their spread (2,) to a plausible upper branch."""
+def _branch_angles(lower: np.ndarray, upper: np.ndarray, take_upper: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Swing angles (2,) of the lower branch (3,), or of a plausible upper one when take_upper,
+    and their spread (2,) to the plausible other branch (0 when the upper one is not)."""
     q_low, q_up = np.array(swing_angles(lower)), np.array(swing_angles(upper))
     if np.max(np.abs(q_up)) > PLAUSIBLE_RAD:
         return q_low, np.zeros(2)
-    return q_low, np.abs(q_low - q_up)
+    return (q_up if take_upper else q_low), np.abs(q_low - q_up)

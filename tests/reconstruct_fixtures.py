@@ -84,12 +84,12 @@ def with_stated_uncertainty(cal: CameraCalibration, pose_std=(np.radians(0.1), 0
     return dataclasses.replace(cal, extra={"quality": {"std": std, "pose_std": pose}})
 
 
-def truth_angles(t: np.ndarray) -> np.ndarray:
-    """(N,) s -> (N, 4) rad: two-tone swings, 0.5-1.2 Hz, ~10 deg."""
+def truth_angles(t: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """(N,) s -> (N, 4) rad: two-tone swings, 0.5-1.2 Hz, ~10 deg times scale."""
     w = 2 * np.pi * np.array([[0.55, 1.1], [0.62, 0.9], [0.7, 1.2], [0.5, 1.05]])
     amp = np.radians([[9.0, 3.0], [7.0, 2.0], [10.0, 4.0], [6.0, 3.0]])
     ph = np.array([[0.0, 1.0], [0.5, 2.0], [1.0, 0.3], [2.0, 1.5]])
-    return np.sum(amp[None] * np.sin(w[None] * t[:, None, None] + ph[None]), axis=2)
+    return scale * np.sum(amp[None] * np.sin(w[None] * t[:, None, None] + ph[None]), axis=2)
 
 
 def rolling_pose(t: np.ndarray) -> np.ndarray:
@@ -108,6 +108,7 @@ class SynthConfig:
     gap_s: tuple | None = None  # (start, end): no camera sees anything
     cam_offsets_s: dict = field(default_factory=dict)  # camera -> clock offset of its frames
     platform_offset_s: float | None = None  # moving platform: t_platform = t_camera + offset
+    swing_scale: float = 1.0  # the truth's amplitude over truth_angles' ~10 deg
     seed: int = 1
 
 
@@ -129,7 +130,7 @@ def synth_tracks(session: Session, cals: dict[str, CameraCalibration], cfg: Synt
     for cam, cal in cals.items():
         t = k * cfg.dt + cfg.cam_offsets_s.get(cam, 0.0)
         A = suspension_truth(t, cfg)
-        M, K = rig_points(A, truth_angles(t), 1.0, 0.5 if double else None)
+        M, K = rig_points(A, truth_angles(t, cfg.swing_scale), 1.0, 0.5 if double else None)
         keep = rng.random(len(k)) >= cfg.drop_rate
         if cfg.gap_s is not None:
             keep &= (t < cfg.gap_s[0]) | (t > cfg.gap_s[1])
@@ -144,7 +145,7 @@ def synth_tracks(session: Session, cals: dict[str, CameraCalibration], cfg: Synt
                                         "u_px": uv[keep, 0], "v_px": uv[keep, 1], "quality": 1.0,
                                         "status": "ok"}))
     tracks = pd.concat(frames, ignore_index=True).sort_values(["frame", "camera"], kind="stable")
-    return tracks.reset_index(drop=True), truth_angles(k * cfg.dt), n_out
+    return tracks.reset_index(drop=True), truth_angles(k * cfg.dt, cfg.swing_scale), n_out
 
 
 def platform_log_frame(duration_s: float, offset_s: float) -> pd.DataFrame:

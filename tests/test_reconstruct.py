@@ -58,6 +58,20 @@ def test_two_cameras_accuracy_and_contract_columns(two_camera_run):
     assert np.all(rmse <= 0.1), rmse
 
 
+def test_wide_swing_starts_on_the_branch_the_other_camera_sees(tmp_path):
+    """Swings up to 36 deg: the first camera's ray meets the hook's sphere twice in plausible places,
+    and the lower one is wrong at the start; the other camera's pixels of that moment pick the branch
+    (a 30-deg sweep session started 69 deg off, and stayed 0.3 s until a restart)."""
+    session = make_session(tmp_path / "s")
+    cals = two_cameras()
+    cfg = SynthConfig(duration_s=3.0, sigma_px=0.1, outlier_rate=0.0, drop_rate=0.0, swing_scale=3.0)
+    tracks, truth, _ = synth_tracks(session, cals, cfg)
+    rec = reconstruct_exact(session, tracks, cals)
+    err = angle_errors(rec.angles, truth)
+    assert np.abs(err[:10]).max() < 0.5, err[:10]
+    assert rec.info["n_reinit"] == 0
+
+
 def test_outliers_are_gated_and_counted(two_camera_run):
     rec, _, n_out, _ = two_camera_run
     # the 8-30 px outliers are far outside the gate; a few good markers may be gated too
