@@ -59,7 +59,13 @@ def _read_timestamps(path: Path) -> pd.DataFrame:
     ts = ts[["frame", "t_s"]]
     if ts.isna().any().any() or not np.all(np.diff(ts["frame"].to_numpy()) > 0):
         raise DataError(f"{path}: 'frame' must be increasing integers and 't_s' complete")
-    return pd.DataFrame({"frame": ts["frame"].astype(np.int64), "t_s": ts["t_s"].astype(float)})
+    t = ts["t_s"].to_numpy(float)
+    back = np.flatnonzero(np.diff(t) <= 0)
+    if back.size:  # a clock that runs back or stands still: no frame order to trust
+        i = int(back[0])
+        raise DataError(f"{path}: 't_s' must increase with 'frame': frame {ts['frame'].iloc[i + 1]} at "
+                        f"{t[i + 1]:g} s does not follow frame {ts['frame'].iloc[i]} at {t[i]:g} s")
+    return pd.DataFrame({"frame": ts["frame"].astype(np.int64), "t_s": t})
 
 
 def png_frame_files(folder: Path) -> dict[int, Path]:
@@ -88,6 +94,8 @@ def _source_kind(camera: Camera) -> str:
         return "png"
     if src.suffix.lower() in VIDEO_SUFFIXES and src.is_file():
         return "video"
+    if not src.exists():
+        raise DataError(f"camera '{camera.name}': {src}: not found (its [[camera]] source in session.toml)")
     raise DataError(f"camera '{camera.name}': {src}: neither a frame folder nor a video file")
 
 

@@ -124,8 +124,11 @@ def test_video_shorter_than_its_timestamps(tmp_path, caplog):
 
 
 def test_unusable_sources_are_data_errors(tmp_path):
-    with pytest.raises(DataError, match="neither a frame folder nor a video"):
+    with pytest.raises(DataError, match=r"nothing.mkv: not found \(its \[\[camera\]\] source"):
         open_frames(Camera(name="c", source=tmp_path / "nothing.mkv", timestamps=None), 0.1)
+    (tmp_path / "notes.txt").write_text("x")
+    with pytest.raises(DataError, match="neither a frame folder nor a video"):
+        open_frames(Camera(name="c", source=tmp_path / "notes.txt", timestamps=None), 0.1)
     (tmp_path / "empty").mkdir()
     with pytest.raises(DataError, match="no frame_NNNNNN.png"):
         open_frames(Camera(name="c", source=tmp_path / "empty", timestamps=None), 0.1)
@@ -133,6 +136,9 @@ def test_unusable_sources_are_data_errors(tmp_path):
     bad = tmp_path / "bad.csv"
     bad.write_text("frame,time\n0,0\n")
     with pytest.raises(DataError, match="bad.csv: missing column 't_s'"):
+        open_frames(Camera(name="c", source=cam.source, timestamps=bad), 0.1)
+    bad.write_text("frame,t_s\n0,0.0\n1,0.06\n2,0.03\n")  # two frames' times swapped
+    with pytest.raises(DataError, match="bad.csv: 't_s' must increase with 'frame': frame 2 at 0.03 s"):
         open_frames(Camera(name="c", source=cam.source, timestamps=bad), 0.1)
 
 
