@@ -8,6 +8,7 @@ could not produce a result, 6 some runs of a batch failed, 130 interrupted.
 from __future__ import annotations
 
 import argparse
+import functools
 import logging
 import sys
 import traceback
@@ -26,7 +27,11 @@ def _parser() -> argparse.ArgumentParser:
 
     p = argparse.ArgumentParser(prog="python -m pipeline", description="Crane-rig measurement pipeline.")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    # -v after the command too ("run with -v", as the error messages say): SUPPRESS keeps the top-level one
+    verbose = argparse.ArgumentParser(add_help=False)
+    verbose.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS, help="debug logging")
     sub = p.add_subparsers(dest="command", required=True)
+    sub.add_parser = functools.partial(sub.add_parser, parents=[verbose])
     run = sub.add_parser("run", help="run every stage on a session (re-runs only what changed)")
     run.add_argument("session", type=Path)
     run.add_argument("--out", type=Path, help="results folder (default SESSION/results)")

@@ -272,6 +272,9 @@ def _window(session, aligned: pd.DataFrame) -> _Data:
     keep = (t >= lo) & (t <= hi)
     if keep.sum() < 10:
         raise StageError(f"{session.toml_path}: key 'fit.window_s': fewer than 10 samples in [{lo:g}, {hi:g}] s")
+    if lo < t.min() - 0.5 * session.frame_interval_s or hi > t.max() + 0.5 * session.frame_interval_s:
+        log.warning("%s: key 'fit.window_s' [%g, %g] s reaches beyond the record (%.3f to %.3f s): fitting %.3f to "
+                    "%.3f s", session.toml_path, lo, hi, t.min(), t.max(), t[keep].min(), t[keep].max())
     y = frame[[f"{a}_deg" for a in ANGLES]].to_numpy(float)[keep]
     std = np.column_stack([frame[f"{a}_std_deg"].to_numpy(float) if f"{a}_std_deg" in frame else np.full(t.size, np.nan)
                            for a in ANGLES])[keep]

@@ -240,3 +240,10 @@ def test_subprocess_exit_code_and_single_line(case):
     assert proc.returncode == 3
     assert proc.stderr.strip().splitlines() == [
         f"ERROR: {case[0] / 'session.toml'}: key 'rig.hook_mass_kg': must be positive, got -20"]
+
+
+def test_verbose_flag_before_or_after_the_command():
+    """The error messages say "run with -v": it works after the command as well as before it."""
+    from pipeline.__main__ import _parser
+    assert [_parser().parse_args(a).verbose for a in (["run", "s"], ["run", "s", "-v"], ["-v", "run", "s"])] == \
+        [False, True, True]

@@ -137,3 +137,15 @@ def test_fit_without_calibration_std_has_no_offsets(tmp_path):
     aligned = synth.measured_angles(params_from_session(truth_s), sinusoidal_motion(truth_s.simulation.excitation),
                                     [10] * 4, [0] * 4, t)
     assert fit_session(guess_s, aligned, None, None).to_json()["measurement_offsets"] == {}
+
+
+def test_a_window_beyond_the_record_fits_what_there_is_and_says_so(tmp_path, caplog):
+    import dataclasses
+    truth_s, guess_s = _sessions(tmp_path, '["damping"]')
+    aligned = synth.measured_angles(params_from_session(truth_s), still_motion(), [5] * 4, [0] * 4,
+                                    np.arange(0.0, 3.0, synth.FRAME_S))
+    guess_s = dataclasses.replace(guess_s, fit=dataclasses.replace(guess_s.fit, window_s=(1.0, 15.0)))
+    with caplog.at_level(logging.WARNING):
+        result = fit_session(guess_s, aligned, None, None)
+    assert "key 'fit.window_s' [1, 15] s reaches beyond the record (0.000 to 2.970 s)" in caplog.text
+    assert result.info["window_s"] == pytest.approx([1.02, 2.97], abs=0.011)
