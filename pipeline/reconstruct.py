@@ -42,7 +42,7 @@ TUNE_EVENTS = 200  # events used to tune the noise (about 3 s of two cameras)
 BURN_IN_EVENTS = 30  # events after the start left out of the likelihood (initial transient)
 P0_ANGLE_STD = np.radians([2.0, 60.0, 600.0])  # prior std of the angles (rad), rates, accelerations
 P0_PIVOT_STD = (0.3, 0.2, 1.0)  # and of dA (m; the platform can move A by tens of cm), its rate (m/s), acceleration (m/s^2)
-COVER_BRANCH_RAD = 3 * P0_ANGLE_STD[0]  # one camera: the start's prior covers the other ray-sphere branch nearer than this
+COVER_BRANCH_RAD = 3 * P0_ANGLE_STD[0]  # one camera: the start's prior covers a mirror branch nearer than this
 
 
 @dataclass
@@ -105,8 +105,7 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
         if len(starts) == 1 or not others:
             return starts[0]  # one camera: the lower intersections (see _branch_check)
         # the other cameras' pixels of the same moment tell a marker from its mirror image
-        return min(starts, key=lambda s: sum(float(np.sum((h(s[0][None], A_nom[o.event], o.cam, o.roles)[0] - o.z) ** 2))
-                                             for o in others))
+        return min(starts, key=lambda start: _misfit(h, start[0], others, A_nom))
 
     x0, P0 = start_from(next(g for g in timeline.groups if 0 in g.roles))
     setup = FilterSetup(timeline.times, timeline.groups_at, A_nom, h, layout, x0, P0,
@@ -221,16 +220,15 @@ def _branch_starts(g, cal: CameraCalibration, A: np.ndarray, layout: StateLayout
 
 def _simultaneous_groups(timeline: Timeline, g, max_dt: float) -> list:
     """The other cameras' groups within max_dt (s) of group g's time (the same moment)."""
-    t, out = timeline.times[g.event], []
-    for e in range(g.event, -1, -1):
-        if t - timeline.times[e] > max_dt:
-            break
-        out += [o for o in timeline.groups_at[e] if o.cam != g.cam]
-    for e in range(g.event + 1, len(timeline.times)):
-        if timeline.times[e] - t > max_dt:
-            break
-        out += [o for o in timeline.groups_at[e] if o.cam != g.cam]
-    return out
+    t = timeline.times[g.event]
+    lo = int(np.searchsorted(timeline.times, t - max_dt, side="left"))
+    hi = int(np.searchsorted(timeline.times, t + max_dt, side="right"))
+    return [o for e in range(lo, hi) for o in timeline.groups_at[e] if o.cam != g.cam]
+
+
+def _misfit(h: MarkerProjector, x: np.ndarray, groups: list, A_nom: np.ndarray) -> float:
+    """Sum of squared pixel residuals (px^2) of state x (n,) against the groups' measurements."""
+    return sum(float(np.sum((h(x[None], A_nom[o.event], o.cam, o.roles)[0] - o.z) ** 2)) for o in groups)
 
 
 def _initial_state(q: np.ndarray, spread: np.ndarray, layout: StateLayout,

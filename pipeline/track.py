@@ -145,14 +145,13 @@ class CameraTracker:
         # a blob's problem depends on the marker it is taken for (look-alikes differ in size)
         problems = {name: [blob_problem(b, self.priors[name]) for b in blobs] for name in names}
         chosen = assign(names, blobs, preds, reach, {n: [p is None for p in problems[n]] for n in names})
-        out = {}
+        out, taken = {}, set(chosen.values())
         for name in names:
             if name in chosen:
                 blob = blobs[chosen[name]]
                 u, v = self._centre(image, blob, name)
                 out[name] = (u, v, blob_quality(blob, self.priors[name]), "ok")
                 continue
-            taken = set(chosen.values())
             near = [i for i, b in enumerate(blobs) if problems[name][i] and i not in taken
                     and np.hypot(b.u - preds[name][0], b.v - preds[name][1]) <= reach[name]]
             if near:

@@ -87,7 +87,8 @@ def test_budget_predicts_the_actual_error_within_1_5x(synthetic_run):
     assert set(budget["angles"]["theta1"]["sources"]) == {"pixel_noise", "calibration", "sphere_bias",
                                                           "motion_blur", "timing_jitter", "dropped_frames"}
     assert budget["angles"]["theta1"]["sources"]["calibration"] == 0.0  # rms_px 0: an exact calibration
-    assert budget["calibration_term"] == "linear, whole record" and budget["calibration_monte_carlo_deg"]["theta1"] == 0.0
+    assert budget["calibration_term"] == "linear, whole record"
+    assert budget["calibration_monte_carlo_deg"]["theta1"] == 0.0
     assert budget["n_frames"] == sum(N_FRAMES - 4 for _ in session.cameras)
     assert budget["measurement_share"] == {}  # no fit: nothing to compare with
     json.dumps(budget)  # JSON-serialisable as is
