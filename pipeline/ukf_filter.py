@@ -27,8 +27,7 @@ from pipeline.ukf_model import StateLayout, process_noise, transition
 
 log = logging.getLogger(__name__)
 
-PERSISTENT_GATED = 5  # camera frames in a row a marker is gated before it is used again, down-weighted
-CORROBORATION_S = 0.5  # ... when another camera saw the same marker pass the gate this recently
+CORROBORATION_S = 0.5  # a gated marker is used, down-weighted, when another camera saw it pass the gate this recently
 
 
 @dataclass(frozen=True)
@@ -92,7 +91,6 @@ class FilterRun:
     n_gated: int = 0
     n_used: int = 0
     n_reinit: int = 0
-    gated_streak: dict = field(default_factory=dict)  # (camera, role) -> consecutive gatings
     last_accepted: dict = field(default_factory=dict)  # (camera, role) -> time (s) it last passed the gate
 
     def neg2_profile_loglik(self) -> float:
@@ -162,7 +160,7 @@ def _transition_cache(layout: StateLayout, q_angle: float, q_pivot: float):
 
 
 def _update(setup: FilterSetup, x, P, g: Group, run: FilterRun, score: bool):
-    """Unscented update with one camera frame's markers; gated markers are dropped (see PERSISTENT_GATED)."""
+    """Unscented update with one camera frame's markers; gated markers are dropped or down-weighted (below)."""
     pts = setup.points
     sigmas = _sigma_points(x, P, pts.alpha**2 * (pts.n + pts.kappa))  # (2n+1, n)
     Z = setup.h(sigmas, setup.A_nom[g.event], g.cam, g.roles)  # (2n+1, 2k)
@@ -177,15 +175,17 @@ def _update(setup: FilterSetup, x, P, g: Group, run: FilterRun, score: bool):
         run.nis += float(np.minimum(d2, setup.gate_chi2).sum())
         run.logdet += float(logdet2.sum())
         run.dof += 2 * len(d2)
-    # A marker gated in PERSISTENT_GATED frames in a row while another camera sees the same
-    # marker where the state expects it is used again, down-weighted (a Huber-type update: its
-    # pixel variance grows by d2 / gate): the state has drifted along the other camera's line
-    # of sight, and dropping the one camera that sees the drift fed it (sea5 in FFV1: cam1's
-    # payload gated 100 times within 5 s, psi2 0.44 deg off). A wrong blob far off still
-    # barely pulls (at 50 sigma its weight is 1/2500); with one camera nothing changes (on the
-    # real film2 video, re-using its gated hook made the filter restart 37 times instead of 4).
+    # A gated marker that another camera saw pass the gate within CORROBORATION_S is used,
+    # down-weighted (a Huber-type update: its pixel variance grows by d2 / gate): two cameras
+    # whose calibrations disagree by more than the pixel noise, or a state drifted along one
+    # camera's line of sight, would otherwise gate each other in turn and the estimate follow
+    # whichever is left (lossless sweep sessions: psi1 0.14 deg in the first second against 0.02
+    # triangulated; a 6-DOF platform: psi2 0.15 against 0.03). Waiting for 5 gatings in a row
+    # first, as before, lost those frames. A wrong blob far off still barely pulls (at 50 sigma
+    # its weight is 1/2500); with one camera nothing changes (on the real film2 video, re-using
+    # its gated hook made the filter restart 37 times instead of 4).
     now = setup.times[g.event]
-    use = ok | ((_gated_streaks(run, g, ok) >= PERSISTENT_GATED) & _seen_elsewhere(run, g, now))
+    use = ok | _seen_elsewhere(run, g, now)
     run.last_accepted.update({(g.cam, int(r)): now for r in g.roles[ok]})
     if not use.any():
         return x, P
@@ -257,14 +257,6 @@ def _gain_update(x, P, S, Pxz, y, used, extra_var):  # pragma: no cover - compil
     x_new = x + K @ y[rows]
     P_new = P - K @ S_eff @ K.T
     return x_new, 0.5 * (P_new + P_new.T)
-
-
-def _gated_streaks(run: FilterRun, g: Group, ok: np.ndarray) -> np.ndarray:
-    """Consecutive gatings (k,) of each of g's markers (per camera and role), this frame included."""
-    streaks = np.array([0 if passed else run.gated_streak.get((g.cam, int(r)), 0) + 1
-                        for r, passed in zip(g.roles, ok)])
-    run.gated_streak.update({(g.cam, int(r)): int(n) for r, n in zip(g.roles, streaks)})
-    return streaks
 
 
 def _seen_elsewhere(run: FilterRun, g: Group, now: float) -> np.ndarray:

@@ -104,10 +104,10 @@ def test_gate_drops_only_the_outlying_marker():
     assert np.all(np.abs(np.degrees(x_new[:4])) < 0.2)  # the outlier did not pull the state
 
 
-def test_a_marker_gated_again_and_again_that_another_camera_corroborates_is_used_down_weighted():
-    """The state has drifted (payload 1.5 px off in one camera, 5 sigma): dropped at first; after
-    five gatings in a row it pulls, because the other camera saw the payload pass the gate; with
-    no such camera it stays dropped."""
+def test_a_gated_marker_that_another_camera_corroborates_is_used_down_weighted():
+    """The state has drifted (payload 1.5 px off in one camera, 5 sigma): gated, but it pulls at once,
+    down-weighted, because the other camera saw the payload pass the gate; with no such camera it is
+    dropped."""
     P = np.diag(np.radians([0.01] * 4 + [0.1] * 4) ** 2)  # a confident state: S is mostly R
     setup, x, h_batch = _two_marker_setup([look_at_camera("c0", FRONT), look_at_camera("c1", OBLIQUE)], P)
     z = h_batch(x[None], A_S, 1, None)[0] + np.array([0.0, 0.0, 1.5, 0.0])
@@ -116,13 +116,11 @@ def test_a_marker_gated_again_and_again_that_another_camera_corroborates_is_used
         run = FilterRun(*(np.zeros(1) for _ in range(4)), {})
         if corroborated:
             run.last_accepted[(0, 1)] = 0.0  # camera 0's payload passed the gate just now
-        pulls = []
-        for _ in range(6):
-            x_new, _ = _update(setup, x, P, g, run, score=False)
-            np.testing.assert_array_equal(run.accepted[0], [True, False])
-            pulls.append(np.degrees(np.abs(x_new[2:4]).max()))
-        assert max(pulls[:4]) < 1e-12  # gated: the hook (on target) says nothing about the payload
-        assert (pulls[4] > 1e-3) == corroborated  # down-weighted, but it pulls (0.0017 deg)
+        x_new, _ = _update(setup, x, P, g, run, score=False)
+        np.testing.assert_array_equal(run.accepted[0], [True, False])  # gated (and counted) either way
+        pull = np.degrees(np.abs(x_new[2:4]).max())
+        assert (pull > 1e-3) == corroborated, pull  # down-weighted, but it pulls
+        assert pull < 0.05  # ... by far less than a full update would
 
 
 def test_measurement_function_kernel_equals_the_numpy_geometry():
