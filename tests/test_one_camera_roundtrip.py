@@ -10,6 +10,8 @@ its mirror image, took a second to settle (4.7 deg RMSE over 6 s).
 from __future__ import annotations
 
 import json
+import tomllib
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -20,77 +22,36 @@ from pipeline.platform_log import read_platform_log
 from pipeline.reconstruct import reconstruct
 from pipeline.session import ANGLES, load_session
 from pipeline.synth import synthesize
+from pipeline.synth.toml_out import dumps
 from pipeline.track import track_session
 
-SCENARIO = """
-[session]
-name = "one_grey_camera"
-frame_interval_s = 0.03
-[rig]
-hook_mass_kg = 20.0
-payload_mass_kg = 20.0
-main_cable_m = 1.0
-link_cable_m = 0.5
-suspension_point_m = [1.18, 0.0, 2.21]
-[rig.damping]
-theta1_n_m_s = 0.3
-psi1_n_m_s = 0.3
-theta2_n_m_s = 0.05
-psi2_n_m_s = 0.05
-[calibration.board]
-inner_corners = [9, 6]
-square_m = 0.06
-[[marker]]
-name = "hook"
-role = "hook"
-appearance = "bright"
-radius_m = 0.05
-[[marker]]
-name = "payload"
-role = "payload"
-appearance = "bright"
-radius_m = 0.05
-[[marker]]
-name = "boom_tip"
-role = "pivot"
-appearance = "bright"
-radius_m = 0.03
-[[marker]]
-name = "deck_1"
-role = "platform"
-position_m = [0.0, 0.6, 0.05]
-appearance = "bright"
-radius_m = 0.03
-[simulation]
-initial_deg = [10.0, 10.0, 10.0, 10.0]
-[simulation.excitation]
-sea_state = 5
-[synth]
-seed = 21
-duration_s = 4.0
-board_poses = 6
-[synth.platform_log]
-rate_hz = 100.0
-offset_s = 3.217
-drift_ppm = 40.0
-[synth.world_board]
-origin_m = [0.95, -0.4, 1.1]
-[[synth.camera]]
-name = "cam0"
-image_size = [320, 240]
-focal_px = [300.0, 300.0]
-dist = [-0.09, 0.03, -0.0002, 0.0005, 0.0]
-position_m = [3.6, -2.3, 1.7]
-look_at_m = [1.2, 0.0, 1.35]
-color = "gray"
-"""
+SEA5 = Path(__file__).resolve().parents[1] / "sample_data" / "sea5_antiswing" / "scenario.toml"
+BRIGHT = {"appearance": "bright"}
+
+
+def one_grey_camera_scenario() -> str:
+    """The sea5 sample's rig and sea, device off, seen by its oblique camera alone, grey, at half size,
+    for 4 s, with bright look-alike markers: hook, payload, pivot and a deck marker the payload passes."""
+    sc = tomllib.loads(SEA5.read_text())
+    for key in ("antiswing", "alignment", "fit"):
+        sc.pop(key)
+    sc["rig"].pop("pulleys_m")
+    sc["marker"] = [{**{k: v for k, v in m.items() if k != "bgr"}, **BRIGHT} for m in sc["marker"]]
+    sc["marker"].append({"name": "deck_1", "role": "platform", "position_m": [0.0, 0.6, 0.05], **BRIGHT,
+                         "radius_m": 0.03})
+    oblique = {k: v for k, v in sc["synth"]["camera"][1].items() if k != "principal_px"}
+    sc["synth"].update(seed=21, duration_s=4.0, board_poses=6, calib_format="png")
+    sc["synth"]["platform_log"].update(rate_hz=100.0)
+    sc["synth"]["camera"] = [{**oblique, "name": "cam0", "image_size": [320, 240], "focal_px": [300.0, 300.0],
+                              "color": "gray", "format": "png"}]
+    return dumps(sc)
 
 
 @pytest.fixture(scope="module")
 def one_camera(tmp_path_factory):
     """The session, the true calibration, the tracks and the truth (tracked through the true camera)."""
     root = tmp_path_factory.mktemp("one_camera")
-    (root / "s.toml").write_text(SCENARIO)
+    (root / "s.toml").write_text(one_grey_camera_scenario())
     folder = synthesize(root / "s.toml", root / "session")
     session = load_session(folder)
     cals = {"cam0": load_calibration(folder / "truth" / "cam0.json")}
