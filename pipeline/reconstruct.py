@@ -136,7 +136,7 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
         _warn_unstated(calibrations, boards)
         std_calib = calibration_std_of(h, xs[e], A_nom[e], cam_roles, setup.sigma_px, covs)
         log.info("reconstruct: calibration std (rms, deg) %s", np.round(np.degrees(np.sqrt(np.mean(std_calib**2, 0))), 4))
-    return _results(timeline, run, xs, Ps, std_calib, A_nom, layout, session, has_payload, pose, info)
+    return _results(timeline, xs, Ps, std_calib, A_nom, layout, session, has_payload, pose, info)
 
 
 LAG_PASSES = 3  # filter passes at most to measure and take out the picture lags
@@ -260,7 +260,7 @@ def _warn_unstated(calibrations: dict[str, CameraCalibration], boards: list) -> 
                       "leaves that error out", camera, " nor of its ".join(unknown))
 
 
-def _results(timeline: Timeline, run, xs, Ps, std_calib, A_nom, layout: StateLayout, session, has_payload, pose,
+def _results(timeline: Timeline, xs, Ps, std_calib, A_nom, layout: StateLayout, session, has_payload, pose,
              info):
     """Grid-row DataFrames and world-frame arrays from the smoothed states; std_calib (N, n_angles) rad.
 
@@ -288,7 +288,7 @@ def _results(timeline: Timeline, run, xs, Ps, std_calib, A_nom, layout: StateLay
     M, K = rig_points(A, np.nan_to_num(q), rig.main_cable_m, rig.link_cable_m if has_payload else None)
     angles = pd.DataFrame(np.column_stack([timeline.grid_t, np.degrees(q), np.degrees(q_std)]),
                           columns=CONTRACT_COLUMNS[:-1])
-    angles["status"] = np.where(_measured_frames(timeline, run, session.frame_interval_s) & ~off_log,
+    angles["status"] = np.where(_measured_frames(timeline, session.frame_interval_s) & ~off_log,
                                 "measured", "bridged")
     angles[FILTER_STD_COLUMNS] = np.degrees(q_filter)
     angles[CALIB_STD_COLUMNS] = np.degrees(q_calib)
@@ -302,11 +302,11 @@ def _results(timeline: Timeline, run, xs, Ps, std_calib, A_nom, layout: StateLay
     return Reconstruction(angles, aligned, timeline.grid_t, x, std, layout, A, M, K, info)
 
 
-def _measured_frames(timeline: Timeline, run, frame_interval_s: float) -> np.ndarray:
-    """(N,) bool: some camera frame at this grid row's time had a hook or payload marker that passed the gate."""
+def _measured_frames(timeline: Timeline, frame_interval_s: float) -> np.ndarray:
+    """(N,) bool: some camera saw the hook or the payload (status ok) at this grid row's time, the
+    contract's "measured", whether or not the filter then gated the pixels as outliers."""
     seen = np.zeros(len(timeline.grid_k), bool)
     for g in timeline.groups:
-        ok = run.accepted.get(g.index)
-        if ok is not None and (ok & (g.roles < 2)).any():
+        if (g.roles < 2).any():
             seen[timeline.grid_row(g.event, frame_interval_s)] = True
     return seen

@@ -269,3 +269,19 @@ def test_a_record_shorter_than_the_tuning_burn_in_is_reconstructed(tmp_path):
     rec = reconstruct_exact(session, tracks, cals)
     assert len(rec.angles) == len(truth) and np.isfinite(rec.angles[STD_COLS].to_numpy()).all()
     assert np.abs(angle_errors(rec.angles, truth)).max() < 1.0
+
+
+def test_a_frame_whose_markers_were_seen_but_gated_is_measured(tmp_path):
+    """The contract's "measured": some camera saw the markers at that frame. A frame whose every
+    marker is an outlier the filter gates was still seen; a frame no camera has is bridged."""
+    session = make_session(tmp_path / "s")
+    cals = two_cameras()
+    tracks, _, _ = synth_tracks(session, cals, SynthConfig(duration_s=4.0, sigma_px=0.2, outlier_rate=0.0,
+                                                           drop_rate=0.0))
+    far = tracks["frame"] == 60
+    tracks.loc[far, ["u_px", "v_px"]] += 40.0  # every marker of frame 60, both cameras: outliers
+    tracks = tracks[tracks["frame"] != 80]  # frame 80: nobody saw anything
+    rec = reconstruct_exact(session, tracks, cals)
+    status = rec.angles.set_index(np.rint(rec.angles["t_s"] / 0.03).astype(int))["status"]
+    assert rec.info["n_gated"] >= 4
+    assert status[60] == "measured" and status[80] == "bridged" and status[59] == "measured"
