@@ -1,16 +1,21 @@
 """Decode-only vs decode + track + reconstruct on the same two-camera 960x720 PNG session, in one run.
 
-    /work/venv/bin/python benchmarks/bench_tracking.py [--frames 300] [--video] [--noise 3] [--keep DIR]
+    /work/venv/bin/python benchmarks/bench_tracking.py [--frames 300] [--video] [--noise 3] [--repeats 3]
+        [--keep DIR]
 
 Writes a synthetic session (two cameras, hook and payload markers of the same colour,
 cables, Gaussian noise of --noise grey levels per channel; PNG frames, or mp4v videos with
 --video), then times on the same frames (1) reading every frame through pipeline.frames,
-the cameras one after the other and concurrently (one thread each, as the tracker reads
-them), and for PNG also with plain cv2.imread (the reader before pipeline.png_decode),
+the cameras one after the other, concurrently with two decode threads each, and concurrently
+as the tracker reads them (pipeline.track.decode_workers: on two cores, each camera's thread
+decodes its own frames, the fastest way to decode here), and for PNG also with plain cv2.imread (the reader before pipeline.png_decode),
 (2) pipeline.track.track_session (cameras concurrent), and (3)
 pipeline.reconstruct.reconstruct on the resulting tracks with the session's calibrations;
 prints wall and CPU time, frames per second per camera and the ratio of (2) + (3) to the
-concurrent decode. The tracker's and the filter's numba kernels are loaded from their cache
+decode as the tracker reads. That decode, (2) and (3) are run as --repeats back-to-back
+pairs (this machine's speed drifts by up to 30 % between minutes, so a decode timed minutes
+apart from the pipeline moves the ratio by +-0.15); the median ratio is reported. The
+tracker's and the filter's numba kernels are loaded from their cache
 before (a warm-up on the first 40 frames, timed and printed apart, as the decoder's are loaded
 by the first decode run). Also logs /proc/loadavg before and after.
 """
@@ -18,6 +23,7 @@ by the first decode run). Also logs /proc/loadavg before and after.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import shutil
 import sys
@@ -37,7 +43,7 @@ from pipeline.frames import open_frames  # noqa: E402
 from pipeline.model.geometry import rig_points  # noqa: E402
 from pipeline.session import load_session  # noqa: E402
 from pipeline.reconstruct import reconstruct  # noqa: E402
-from pipeline.track import COLUMNS, CameraTracker, track_session  # noqa: E402
+from pipeline.track import COLUMNS, CameraTracker, decode_workers, track_session  # noqa: E402
 
 log = logging.getLogger("bench_tracking")
 SIZE = (960, 720)
@@ -114,9 +120,9 @@ def write_session(folder: Path, n: int, video: bool = False, noise: float = 3.0)
     (folder / "session.toml").write_text(TOML.format(cameras="\n".join(blocks)))
 
 
-def _decode(camera, interval_s: float) -> int:
-    """Frames read (images not None) from one camera."""
-    return sum(f.image is not None for f in open_frames(camera, interval_s))
+def _decode(camera, interval_s: float, workers: int = 2) -> int:
+    """Frames read (images not None) from one camera, with `workers` PNG decode threads (0: in this thread)."""
+    return sum(f.image is not None for f in open_frames(camera, interval_s, workers=workers))
 
 
 def _decode_opencv(camera) -> int:
@@ -142,6 +148,30 @@ def _timed(fn):
     return out, time.perf_counter() - w0, time.process_time() - c0
 
 
+@dataclasses.dataclass
+class PairRun:
+    """One repeat: the concurrent decode, then decode + track and reconstruct, right after it (s)."""
+    decode: float
+    decode_cpu: float
+    track: float
+    track_cpu: float
+    rec: float
+    rec_cpu: float
+    tracks: pd.DataFrame
+
+
+def _run_pair(pool: ThreadPoolExecutor, session, cals) -> PairRun:
+    """Decode alone, then the pipeline, back to back: the machine's speed, which drifts by up to 30 %
+    between minutes here, is then nearly the same for both sides of the ratio."""
+    dt, cams = session.frame_interval_s, session.cameras
+    workers = decode_workers(len(cams))
+    _, dec, dec_cpu = _timed(lambda: sum(pool.map(lambda c: _decode(c, dt, workers), cams)))
+    tracks, track, track_cpu = _timed(lambda: track_session(session, cals))
+    _, rec, rec_cpu = _timed(lambda: reconstruct(session, tracks, cals, None,
+                                                 {"method": "none", "offset_s": None, "drift_ppm": None}))
+    return PairRun(dec, dec_cpu, track, track_cpu, rec, rec_cpu, tracks)
+
+
 def _loadavg() -> str:
     try:
         return Path("/proc/loadavg").read_text().strip()
@@ -155,6 +185,8 @@ def main() -> None:
     parser.add_argument("--video", action="store_true", help="mp4v videos instead of PNG frames")
     parser.add_argument("--noise", type=float, default=3.0, help="sensor noise, grey levels per channel (PNG size and "
                         "decode time grow with it)")
+    parser.add_argument("--repeats", type=int, default=3, help="decode / pipeline pairs, run back to back; the "
+                        "median ratio is reported")
     parser.add_argument("--keep", type=Path, help="write the session here and keep it")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
@@ -169,29 +201,35 @@ def main() -> None:
         log.info("load before: %s", _loadavg())
         n, seq, seq_cpu = _timed(lambda: sum(_decode(c, dt) for c in cams))
         with ThreadPoolExecutor(len(cams)) as pool:
-            _, dec, dec_cpu = _timed(lambda: sum(pool.map(lambda c: _decode(c, dt), cams)))
+            two = _timed(lambda: sum(pool.map(lambda c: _decode(c, dt, 2), cams)))[1:]
             opencv = None if args.video else _timed(lambda: sum(pool.map(_decode_opencv, cams)))[1:]
-        # one-time loading of the tracker's and the filter's numba kernels from their cache (the
-        # decoder's were loaded by the first decode run): paid once per process, timed apart
-        _, warm, _ = _timed(lambda: _warm_up(session, cals))
-        tracks, track, track_cpu = _timed(lambda: track_session(session, cals))
-        _, rec, rec_cpu = _timed(lambda: reconstruct(session, tracks, cals, None,
-                                                     {"method": "none", "offset_s": None, "drift_ppm": None}))
+            # one-time loading of the tracker's and the filter's numba kernels from their cache (the
+            # decoder's were loaded by the first decode run): paid once per process, timed apart
+            _, warm, _ = _timed(lambda: _warm_up(session, cals))
+            runs = [_run_pair(pool, session, cals) for _ in range(args.repeats)]
         log.info("kernel loading before the timed runs (once per process): %.2f s", warm)
         log.info("load after:  %s", _loadavg())
         per_cam = n / len(cams)
-        ok = (tracks.status == "ok").mean()
+        ok = (runs[-1].tracks.status == "ok").mean()
         log.info("frames: %d per camera x %d cameras, %d x %d; ok %.1f %%", per_cam, len(cams), *SIZE, 100 * ok)
-        rows = [("decode, cameras in turn", seq, seq_cpu), ("decode, cameras concurrent", dec, dec_cpu)]
+        rows = [("decode, cameras in turn", seq, seq_cpu), ("decode, concurrent, 2 threads each", *two)]
         rows += [("cv2.imread, cameras concurrent", *opencv)] if opencv else []
-        rows += [("decode + track (concurrent)", track, track_cpu), ("reconstruct", rec, rec_cpu),
-                 ("decode + track + reconstruct", track + rec, track_cpu + rec_cpu)]
+        for k, run in enumerate(runs):
+            rows += [(f"[{k}] decode, as the tracker does", run.decode, run.decode_cpu),
+                     (f"[{k}] decode + track (concurrent)", run.track, run.track_cpu),
+                     (f"[{k}] reconstruct", run.rec, run.rec_cpu),
+                     (f"[{k}] decode + track + reconstruct", run.track + run.rec, run.track_cpu + run.rec_cpu)]
         for label, wall, cpu in rows:
-            log.info("%-30s %6.2f s wall (%4.0f frames/s per camera), %6.2f s CPU (%.1f ms per camera frame)",
+            log.info("%-34s %6.2f s wall (%4.0f frames/s per camera), %6.2f s CPU (%.1f ms per camera frame)",
                      label, wall, per_cam / wall, cpu, 1e3 * cpu / n)
-        versus_opencv = f" (/ cv2.imread: {(track + rec) / opencv[0]:.2f})" if opencv else ""
-        log.info("ratio (decode + track + reconstruct) / concurrent decode: %.2f%s; CPU use %.2f cores",
-                 (track + rec) / dec, versus_opencv, track_cpu / track)
+        ratios = [(r.track + r.rec) / r.decode for r in runs]
+        median = runs[int(np.argsort(ratios)[len(runs) // 2])]
+        versus_opencv = f" (/ cv2.imread: {(median.track + median.rec) / opencv[0]:.2f})" if opencv else ""
+        log.info("ratio (decode + track + reconstruct) / concurrent decode, per repeat: %s; median %.2f%s; "
+                 "CPU use %.2f cores", " ".join(f"{r:.2f}" for r in ratios), float(np.median(ratios)),
+                 versus_opencv, median.track_cpu / median.track)
+        log.info("frames/s per camera, decode + track + reconstruct: %s",
+                 " ".join(f"{per_cam / (r.track + r.rec):.0f}" for r in runs))
     finally:
         if args.keep is None:
             shutil.rmtree(folder)

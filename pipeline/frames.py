@@ -149,7 +149,12 @@ def _decode_png(path: Path) -> tuple[np.ndarray | None, str | None]:
 
 
 class FrameSource:
-    """Iterable of :class:`Frame` in counter order; decodes ahead on background threads."""
+    """Iterable of :class:`Frame` in counter order; decodes ahead on background threads.
+
+    workers: PNG decode threads of this camera; 0 decodes each frame in the consumer's own
+    thread, when every core already has a camera's thread (see pipeline.track.decode_workers).
+    A video is always read by one background thread (a capture is sequential).
+    """
 
     def __init__(self, camera: Camera, frame_interval_s: float, image_size: tuple[int, int] | None = None,
                  workers: int = 2):
@@ -206,6 +211,10 @@ class FrameSource:
 
     def _iter_png(self, rows) -> Iterator[Frame]:
         files = png_frame_files(self.camera.source)
+        if self.workers == 0:
+            for counter, t in rows:
+                yield self._checked(counter, t, *_decode_png(files[counter]))
+            return
         with ThreadPoolExecutor(max_workers=self.workers) as pool:
             pending: deque = deque()
             rows = iter(rows)
@@ -323,10 +332,10 @@ def inter_frame_codec(camera: Camera) -> str | None:
 
 
 def open_frames(camera: Camera, frame_interval_s: float,
-                image_size: tuple[int, int] | None = None) -> FrameSource:
+                image_size: tuple[int, int] | None = None, workers: int = 2) -> FrameSource:
     """The frames of one camera (see module docstring); DataError when the source is unusable.
 
     image_size (width, height), e.g. the calibration's: frames of another size are bad
-    frames; without it, the first readable frame sets the size.
+    frames; without it, the first readable frame sets the size. workers: see FrameSource.
     """
-    return FrameSource(camera, frame_interval_s, image_size)
+    return FrameSource(camera, frame_interval_s, image_size, workers)

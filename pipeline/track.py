@@ -9,13 +9,15 @@ refined at full resolution. Blobs that are too thin (cables), of the wrong size,
 far from the marker they hang on are ``rejected``; look-alikes are assigned jointly. An
 accepted colour blob's centre in a chroma-subsampled video is that of a circle fitted to its
 silhouette (pipeline.track_centre); elsewhere the blob's centroid.
-The cameras are tracked concurrently, one thread each, every one decoding ahead.
+The cameras are tracked concurrently, one thread each; a camera's PNG frames are decoded in its
+own thread when the cameras fill the cores, else ahead on the spare ones (:func:`decode_workers`).
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import os
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
@@ -212,9 +214,25 @@ class CameraTracker:
                     state.history.clear()
 
 
-def track_camera(session: Session, camera, cal: CameraCalibration, position: int = 0) -> pd.DataFrame:
-    """tracks.csv rows of one camera (DataFrame with COLUMNS); position: its progress bar's line."""
-    source = open_frames(camera, session.frame_interval_s, image_size=cal.image_size)
+def decode_workers(concurrent_cameras: int) -> int:
+    """PNG decode threads per camera: the cores left to each camera's thread, 0 (decode in the
+    camera's own thread) when no core is left over.
+
+    More decode threads than cores only adds switching: on the two-camera 960x720 benchmark
+    here, two decode threads per camera took 5.4-6.0 s to decode 2 x 1000 frames and 6.6-7.1 s
+    to decode and track them; each camera's thread decoding its own frames, 4.8-5.1 s and
+    5.6-6.1 s (six runs each, interleaved).
+    """
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    spare = cores // max(concurrent_cameras, 1)
+    return spare if spare > 1 else 0
+
+
+def track_camera(session: Session, camera, cal: CameraCalibration, position: int = 0,
+                 workers: int = 2) -> pd.DataFrame:
+    """tracks.csv rows of one camera (DataFrame with COLUMNS); position: its progress bar's line;
+    workers: its PNG decode threads (pipeline.frames.FrameSource)."""
+    source = open_frames(camera, session.frame_interval_s, image_size=cal.image_size, workers=workers)
     tracker = CameraTracker(session, cal, silhouette=source.chroma_subsampled)
     rows = []
     for frame in progress(source, desc=f"track {camera.name}", total=len(source), unit="frame", position=position):
@@ -232,14 +250,16 @@ def track_session(session: Session, calibrations: dict[str, CameraCalibration],
     for camera in session.cameras:
         if camera.name not in calibrations:
             raise DataError(f"camera '{camera.name}': no calibration given to the tracker")
-    jobs = [(camera, calibrations[camera.name], i) for i, camera in enumerate(session.cameras)]
+    concurrent = concurrent and len(session.cameras) > 1
+    workers = decode_workers(len(session.cameras) if concurrent else 1)
+    jobs = [(camera, calibrations[camera.name], i, workers) for i, camera in enumerate(session.cameras)]
     with _opencv_serial():
-        if concurrent and len(jobs) > 1:
+        if concurrent:
             with ThreadPoolExecutor(max_workers=len(jobs), thread_name_prefix="track") as pool:
                 parts = list(pool.map(lambda job: track_camera(session, *job), jobs))
         else:
             parts = [track_camera(session, *job) for job in jobs]
-    for (camera, _, _), part in zip(jobs, parts):
+    for (camera, *_), part in zip(jobs, parts):
         counts = part["status"].value_counts().to_dict()
         log.info("camera '%s': %s", camera.name, ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
     tracks = pd.concat(parts, ignore_index=True)

@@ -121,11 +121,13 @@ def _blob_moments(score, threshold, inv_saturation):  # pragma: no cover - compi
     """Per blob, in raster order of its first core pixel: (core px, total weight, cx, cy, elongation,
     mean core score), an (n, 6) float64 array; see find_blobs."""
     h, w = score.shape
-    labels = _core_labels(score, threshold)
-    n = labels.max()
+    labels, n, i0, i1, j0, j1 = _core_labels(score, threshold)
     sums = np.zeros((n + 1, 8))  # per label: w, w x, w y, w x x, w x y, w y y, core px, core score
-    for i in range(h):
-        for j in range(w):
+    # only the cores' bounding box grown by one pixel can join a blob: on a search box the
+    # noise leaves a positive score on about a quarter of the pixels, and visiting their
+    # neighbourhoods there was most of this kernel's time
+    for i in range(max(i0 - 1, 0), min(i1 + 2, h)):
+        for j in range(max(j0 - 1, 0), min(j1 + 2, w)):
             s = score[i, j]
             if s <= 0.0:  # no weight: most of a search box
                 continue
@@ -160,10 +162,11 @@ def _blob_moments(score, threshold, inv_saturation):  # pragma: no cover - compi
 
 @njit(nogil=True, cache=True)
 def _core_labels(score, threshold):  # pragma: no cover - compiled
-    """Labels (h, w) int64 of the 8-connected components of score > threshold, 1..n in raster
-    order of each component's first pixel, 0 elsewhere (two passes with union-find)."""
+    """(labels, n, i0, i1, j0, j1): labels (h, w) int32 of the n 8-connected components of
+    score > threshold, 1..n in raster order of each component's first pixel, 0 elsewhere (two
+    passes with union-find); rows i0..i1 and columns j0..j1 bound them (i0 > i1 when n = 0)."""
     h, w = score.shape
-    labels = np.zeros((h, w), np.int64)
+    labels = np.zeros((h, w), np.int32)
     parent = np.zeros(h * ((w + 1) // 2) + 2, np.int64)  # a new label needs an unset left neighbour
     count = 0
     for i in range(h):
@@ -185,7 +188,7 @@ def _core_labels(score, threshold):  # pragma: no cover - compiled
                 root = count
             labels[i, j] = root
     final = np.zeros(count + 1, np.int64)
-    n = 0
+    n, i0, i1, j0, j1 = 0, h, -1, w, -1
     for i in range(h):
         for j in range(w):
             if labels[i, j] > 0:
@@ -194,7 +197,8 @@ def _core_labels(score, threshold):  # pragma: no cover - compiled
                     n += 1
                     final[root] = n
                 labels[i, j] = final[root]
-    return labels
+                i0, i1, j0, j1 = min(i0, i), max(i1, i), min(j0, j), max(j1, j)
+    return labels, n, i0, i1, j0, j1
 
 
 @njit(nogil=True, cache=True)

@@ -62,14 +62,16 @@ def test_png_timestamps_and_sixteen_bit_kept(tmp_path):
     assert index["frame"].tolist() == [5, 6, 8]
 
 
-def test_bad_frames_reported_not_raised(tmp_path, caplog):
+@pytest.mark.parametrize("workers", [0, 2])  # decoded in the consumer's thread, or ahead on two threads
+def test_bad_frames_reported_not_raised(tmp_path, caplog, workers):
     cam = _png_camera(tmp_path / "cam0", _frames(5), range(5))
     (tmp_path / "cam0" / "frame_000001.png").write_bytes(b"\x89PNG\r\n\x1a\n not really")
     data = (tmp_path / "cam0" / "frame_000002.png").read_bytes()
     (tmp_path / "cam0" / "frame_000002.png").write_bytes(data[: len(data) // 2])  # truncated
     cv2.imwrite(str(tmp_path / "cam0" / "frame_000003.png"), np.zeros((10, 10), np.uint8))  # wrong size
     with caplog.at_level(logging.WARNING):
-        frames = list(open_frames(cam, 0.1))
+        frames = list(open_frames(cam, 0.1, workers=workers))
+    assert [f.counter for f in frames] == [0, 1, 2, 3, 4]
     assert [f.image is None for f in frames] == [False, True, True, True, False]
     assert "size 10x10" in frames[3].error
     for k in (1, 2, 3):

@@ -1,7 +1,10 @@
 """Silhouette centres: unbiased on a shaded sphere, robust to a cable across the marker;
-cameras tracked concurrently give the same tracks as one after the other."""
+cameras tracked concurrently give the same tracks as one after the other;
+decode threads per camera from the cores."""
 
 from __future__ import annotations
+
+import os
 
 import cv2
 import numpy as np
@@ -11,7 +14,7 @@ import pytest
 import synthetic_scenes as ss
 from pipeline.frames import Frame
 from pipeline.session import load_session
-from pipeline.track import CameraTracker, track_session
+from pipeline.track import CameraTracker, decode_workers, track_session
 from pipeline.track_centre import contrast_centroid, edge_signal_bright, fit_circle, silhouette_centre
 from pipeline.track_detect import bright_score, color_reference, color_score, find_blobs
 
@@ -147,3 +150,10 @@ def test_grey_contrast_centroid_refuses_a_marker_as_grey_as_its_background():
 def test_grey_contrast_centroid_of_a_blob_outside_its_roi_is_none():
     grey = np.full((25, 25), 100.0, np.float32)
     assert contrast_centroid(grey, (28.0, 12.0), 3.0, 0.04 * 255) is None  # its ring is in the ROI, its core is not
+
+
+@pytest.mark.parametrize("cores, cameras, workers", [(2, 2, 0), (2, 1, 2), (2, 3, 0), (8, 2, 4), (1, 1, 0)])
+def test_decode_threads_per_camera_fill_the_spare_cores(monkeypatch, cores, cameras, workers):
+    """Each camera's thread decodes its own frames unless a core is left over for decoding ahead."""
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(cores)), raising=False)
+    assert decode_workers(cameras) == workers
