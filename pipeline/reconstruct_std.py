@@ -41,10 +41,15 @@ FD_STEP_RAD = 1e-6
 
 
 def _projection_jacobian(cal: CameraCalibration, points_W: np.ndarray) -> np.ndarray:
-    """World points (N, 3) -> d pixels / d calibration parameters (2N, 15)."""
+    """World points (N, 3) -> d pixels / d calibration parameters (2N, 15).
+
+    OpenCV's columns follow the dist vector: for a longer lens model (rational, thin prism,
+    tilted: 8-14 numbers) the first 15 are still rvec, tvec, fx fy, cx cy, k1 k2 p1 p2 k3; the
+    extra terms' uncertainty is not part of the contract's covariance, so their columns go.
+    """
     _, J = cv2.projectPoints(points_W.reshape(-1, 1, 3), np.asarray(cal.rvec, float), np.asarray(cal.tvec, float),
                              np.asarray(cal.K, float), np.asarray(cal.dist, float))
-    return J
+    return J[:, :15]
 
 
 def _intrinsics_cov(cal: CameraCalibration) -> np.ndarray:

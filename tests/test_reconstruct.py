@@ -261,6 +261,21 @@ def test_a_calibration_file_without_uncertainty_adds_none_and_says_so(tmp_path, 
     assert (stated.angles[calib_std].median() > 0.01).all()
 
 
+def test_a_longer_lens_model_gets_the_same_calibration_std(tmp_path):
+    """A calibration file with OpenCV's rational model (8 dist numbers, an extension the reader
+    keeps) is reconstructed with its stated uncertainty; with negligible extra terms its
+    calibration std equals the 5-number model's (the stage raised on the Jacobian's shape)."""
+    session = make_session(tmp_path / "s", cameras=("cam0",))
+    five = with_stated_uncertainty(look_at_camera("cam0", OBLIQUE))
+    eight = dataclasses.replace(five, dist=np.r_[np.asarray(five.dist, float), 1e-12, 0.0, 0.0])
+    tracks, _, _ = synth_tracks(session, {"cam0": five}, SynthConfig(duration_s=2.0, seed=31))
+    calib_std = [c for c in COLUMNS if c.endswith("_std_calib_deg")]
+    std5 = reconstruct(session, tracks, {"cam0": five}).angles[calib_std].to_numpy()
+    std8 = reconstruct(session, tracks, {"cam0": eight}).angles[calib_std].to_numpy()
+    assert np.isfinite(std8).all() and (np.median(std8, axis=0) > 0.01).all()
+    np.testing.assert_allclose(std8, std5, rtol=1e-6)
+
+
 def test_a_record_shorter_than_the_tuning_burn_in_is_reconstructed(tmp_path):
     """20 frames (fewer than the 30 events the noise tuning skips at the start): angles, no crash."""
     session = make_session(tmp_path / "s")
