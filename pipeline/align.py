@@ -36,8 +36,6 @@ MIN_SAMPLES = 20  # status-ok samples a track needs to take part
 MIN_R2 = 0.5  # share of the tracked pixel motion the logged motion must explain
 MIN_COVER = 0.9  # fraction of the video the log must cover (platform_log.check_coverage)
 GRID_DT = 0.01  # s, the coarse search grid; the parabola and the refinement go below it
-SMOOTH_BELOW = 0.25  # a log sampled this many times faster than the camera is smoothed first ...
-SMOOTH_SIGMA = 0.5  # ... with a Gaussian of this many frame intervals (PlatformLog.smoothed)
 CLUSTER_S = 0.2  # s, residuals this close in time share log noise: one cluster of the covariance
 DERIV_H = 0.01  # s, central-difference step of d(pixel)/d(platform time), over a few log samples
 
@@ -105,8 +103,7 @@ def estimate_alignment(session, tracks: pd.DataFrame, calibrations: dict[str, Ca
             extra = {"covers": covered == span, "covered_s": list(covered)}
         return AlignmentResult("manual", cfg.offset_s, 0.0, cfg.drift_ppm, 0.0, None, extra)
     platform_tracks = _platform_tracks(session, tracks, calibrations)
-    if platform_log.median_interval_s() < SMOOTH_BELOW * session.frame_interval_s:
-        platform_log = platform_log.smoothed(SMOOTH_SIGMA * session.frame_interval_s)
+    platform_log = platform_log.as_camera_sees_it(session.frame_interval_s)
     coarse = _coarse_offset(platform_tracks, platform_log, cfg.offset_s, cfg.search_s, cfg.drift_ppm)
     # checked at the coarse offset: the refinement moves it by a few ms at most
     covered = check_coverage(platform_log, *span, coarse.offset_s, cfg.drift_ppm, MIN_COVER)
@@ -362,6 +359,9 @@ def _refine(tracks: list[_Track], platform_log: PlatformLog, coarse: _Coarse,
         "gain": {f"{tr.camera}/{tr.marker}": res.x[4 + 6 * k:8 + 6 * k].reshape(2, 2).tolist()
                  for k, tr in enumerate(tracks)},
         "nfev": int(res.nfev),
+        # the clock error at camera time t has variance offset_std_mid_s^2 + ((t - t_mid_s) drift_std 1e-6)^2
+        # (a and the drift are fitted about t_mid, nearly uncorrelated): the reconstruction's timing std
+        "t_mid_s": float(model.t_mid), "offset_std_mid_s": float(np.sqrt(cov[0, 0])),
     }
     return AlignmentResult("auto", float(a - (1.0 + drift * 1e-6) * model.t_mid),
                            float(np.sqrt(grad @ cov[:2, :2] @ grad)), float(drift), float(np.sqrt(cov[1, 1])),

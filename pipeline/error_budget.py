@@ -33,7 +33,8 @@ from pipeline.track import track_session
 
 log = logging.getLogger(__name__)
 
-SOURCES = ("pixel_noise", "calibration", "sphere_bias", "motion_blur", "timing_jitter", "dropped_frames")
+SOURCES = ("pixel_noise", "calibration", "sphere_bias", "motion_blur", "timing_jitter", "dropped_frames",
+           "clock_alignment")
 TRIM_S = 0.5  # filter start-up and end effects left out of every RMS
 MIN_TWIN_S = 2.0
 MEDIAN_CHI2_1 = 0.4549  # median of a chi-square with one degree of freedom
@@ -68,7 +69,7 @@ def estimate_error_budget(session: Session, results_dir: Path, *, twin_duration_
                                                for c, cal in twin.calibrations.items()}))
               for _ in range(calibration_draws)]
     cal_mc = {a: calibration_rms([e[a] for e in cal_ms], e_noise[a]) for a in e0}
-    cal_record = record_calibration_rms(res.angles)
+    cal_record = record_std_rms(res.angles, "calib")
     sources = {
         "pixel_noise": excess(e_noise, e0),
         "calibration": {a: cal_record.get(a, cal_mc[a]) for a in e0},
@@ -76,26 +77,31 @@ def estimate_error_budget(session: Session, results_dir: Path, *, twin_duration_
         "motion_blur": excess(run(session, noisy(blur=True)), e_noise),
         "timing_jitter": excess(run(session, noisy(jitter=True)), e_noise),
         "dropped_frames": excess(run(session, noisy(drops=True)), e_noise),
+        # the twin is aligned exactly; the estimated clock relation's own error, propagated per frame
+        "clock_alignment": {a: record_std_rms(res.angles, "timing").get(a, 0.0) for a in e0},
     }
-    total = {a: float(np.hypot(e_full[a], sources["calibration"][a])) for a in e0}
+    total = {a: float(np.sqrt(e_full[a] ** 2 + sources["calibration"][a] ** 2 + sources["clock_alignment"][a] ** 2))
+             for a in e0}
     out = _budget_json(res, twin, window, total, sources, e_full, e0, sigma)
     out["calibration_monte_carlo_deg"] = cal_mc
     out["calibration_term"] = "linear, whole record" if cal_record else "monte carlo, twin window"
     return out
 
 
-def record_calibration_rms(angles: pd.DataFrame) -> dict[str, float]:
-    """The calibration's RMS angle error (deg) over the whole record: the RMS of angles.csv's
-    ``*_std_calib_deg`` (the same covariance, propagated linearly at every frame); {} without them.
+def record_std_rms(angles: pd.DataFrame, part: str) -> dict[str, float]:
+    """A systematic error's RMS angle effect (deg) over the whole record: the RMS of angles.csv's
+    ``*_std_<part>_deg`` ("calib": the calibration's, "timing": the clock alignment's, each
+    propagated linearly at every frame); {} without those columns.
 
-    Why not the Monte Carlo alone: how much a calibration error moves an angle depends on where
-    the rig is in the images, which a moving platform changes over the record (sea5: 0.025 deg
-    rms over the twin's first 6 s, 0.05-0.09 deg later), and 8 draws scatter it by ~50 %. The
-    Monte Carlo over the twin window stays in the JSON as the check on the linearisation.
+    Why not the calibration's Monte Carlo alone: how much a calibration error moves an angle
+    depends on where the rig is in the images, which a moving platform changes over the record
+    (sea5: 0.025 deg rms over the twin's first 6 s, 0.05-0.09 deg later), and 8 draws scatter it
+    by ~50 %. The Monte Carlo over the twin window stays in the JSON as the check on the
+    linearisation.
     """
     out = {}
     for a in ANGLES:
-        column = f"{a}_std_calib_deg"
+        column = f"{a}_std_{part}_deg"
         if column in angles and np.isfinite(angles[column]).any():
             out[a] = float(np.sqrt(np.nanmean(angles[column].to_numpy(float) ** 2)))
     return out
@@ -208,7 +214,7 @@ def _budget_json(res: Results, twin: Twin, window, total, sources, e_full, e0, s
         "method": ("closed-loop twin: the " + ("fitted simulation" if res.simulation is not None else "measured angles")
                    + " re-rendered through the session's calibrated cameras at its own frame times and exposure, "
                    "tracked and reconstructed by the pipeline; total = image twin (pixel noise topped up to the "
-                   "session's tracking noise) with the calibration term added in quadrature; each source = "
+                   "session's tracking noise) with the calibration and clock-alignment terms added in quadrature; each source = "
                    "excess RMS of that effect alone over its reference run (docs/error-budget.md)"),
         "twin_duration_s": float(window[1] - window[0]),
         "twin_window_s": [float(window[0]), float(window[1])],

@@ -20,10 +20,11 @@ from pipeline.errors import StageError
 from pipeline.log_once import warn_once
 from pipeline.model.geometry import rig_points
 from pipeline.platform_log import PlatformLog
-from pipeline.reconstruct_inputs import (PlatformPose, Timeline, build_timeline, measurement_rows,
+from pipeline.reconstruct_inputs import (PlatformPose, Timeline, build_timeline, clock_std, measurement_rows,
                                          pixel_noise_guess, usable_alignment)
 from pipeline.reconstruct_std import board_corners, parameter_cov, unstated_uncertainty
 from pipeline.reconstruct_std import calibration_std as calibration_std_of
+from pipeline.reconstruct_std import timing_std
 from pipeline.session import ANGLES, Session
 from pipeline.ukf_filter import FilterSetup, run_filter, smooth, tune_noise
 from pipeline.ukf_model import ROLES, MarkerProjector, StateLayout, initial_angles, on_upper_branch
@@ -34,8 +35,9 @@ ANGLE_COLUMNS = [f"{a}_deg" for a in ANGLES]
 STD_COLUMNS = [f"{a}_std_deg" for a in ANGLES]  # total: sqrt(std_filter^2 + std_calib^2)
 FILTER_STD_COLUMNS = [f"{a}_std_filter_deg" for a in ANGLES]  # extension: the smoother's own std
 CALIB_STD_COLUMNS = [f"{a}_std_calib_deg" for a in ANGLES]  # extension: the calibration's share
+TIMING_STD_COLUMNS = [f"{a}_std_timing_deg" for a in ANGLES]  # extension: the clock alignment's share
 CONTRACT_COLUMNS = ["t_s", *ANGLE_COLUMNS, *STD_COLUMNS, "status"]
-COLUMNS = [*CONTRACT_COLUMNS, *FILTER_STD_COLUMNS, *CALIB_STD_COLUMNS]
+COLUMNS = [*CONTRACT_COLUMNS, *FILTER_STD_COLUMNS, *CALIB_STD_COLUMNS, *TIMING_STD_COLUMNS]
 
 Q_PIVOT = 0.05  # m^2/s^3, white acceleration of A: sea-state 6 roll moves a 2.2 m boom tip by ~0.3 m²/s² rms
 TUNE_EVENTS = 200  # events used to tune the noise (about 3 s of two cameras)
@@ -79,7 +81,7 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
     rig = session.rig
     cameras = list(calibrations)
     align = usable_alignment(platform_log, alignment)
-    pose = PlatformPose(platform_log, *align) if align else None
+    pose = PlatformPose(platform_log.as_camera_sees_it(session.frame_interval_s), *align) if align else None
     has_pivot = session.marker("pivot") is not None and pose is None
     rows = measurement_rows(session, tracks, cameras, use_pivot=has_pivot)
     if pose:  # beyond the log A(t) is unknown: such pixels would pull the smoother's last covered rows
@@ -127,16 +129,23 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
     log.info("reconstruct: %d marker measurements used, %d gated as outliers, %d restarts; sigma_px %s",
              run.n_used, run.n_gated, run.n_reinit, ", ".join(f"{k} {v:.3f}" for k, v in info["sigma_px"].items()))
     e = timeline.grid_event
+    cam_roles = [np.unique(rows.loc[rows["cam"] == c, "role"].to_numpy()) for c in range(len(cameras))]
+    cam_roles = [r[r < 2] for r in cam_roles]  # hook, payload: the pivot does not carry the angles
+    std_timing = np.zeros((len(e), layout.n_angles))
+    if pose:
+        A_rate = pose.suspension_rate(A_S, timeline.grid_t)
+        std_timing = timing_std(h, xs[e], A_nom[e], A_rate, cam_roles, setup.sigma_px,
+                                clock_std(alignment, timeline.grid_t))
+        log.info("reconstruct: clock alignment std (rms, deg) %s",
+                 np.round(np.degrees(np.sqrt(np.mean(std_timing**2, 0))), 4))
     std_calib = np.zeros((len(e), layout.n_angles))
     if calibration_std:
-        cam_roles = [np.unique(rows.loc[rows["cam"] == c, "role"].to_numpy()) for c in range(len(cameras))]
-        cam_roles = [r[r < 2] for r in cam_roles]  # hook, payload: the pivot does not carry the angles
         boards = [board_corners(session, c) for c in cameras]
         covs = [parameter_cov(calibrations[c], b) for c, b in zip(cameras, boards)]
         _warn_unstated(calibrations, boards)
         std_calib = calibration_std_of(h, xs[e], A_nom[e], cam_roles, setup.sigma_px, covs)
         log.info("reconstruct: calibration std (rms, deg) %s", np.round(np.degrees(np.sqrt(np.mean(std_calib**2, 0))), 4))
-    return _results(timeline, xs, Ps, std_calib, A_nom, layout, session, has_payload, pose, info)
+    return _results(timeline, xs, Ps, (std_calib, std_timing), A_nom, layout, session, has_payload, pose, info)
 
 
 LAG_PASSES = 3  # filter passes at most to measure and take out the picture lags
@@ -260,9 +269,10 @@ def _warn_unstated(calibrations: dict[str, CameraCalibration], boards: list) -> 
                       "leaves that error out", camera, " nor of its ".join(unknown))
 
 
-def _results(timeline: Timeline, xs, Ps, std_calib, A_nom, layout: StateLayout, session, has_payload, pose,
+def _results(timeline: Timeline, xs, Ps, std_parts, A_nom, layout: StateLayout, session, has_payload, pose,
              info):
-    """Grid-row DataFrames and world-frame arrays from the smoothed states; std_calib (N, n_angles) rad.
+    """Grid-row DataFrames and world-frame arrays from the smoothed states; std_parts: the calibration's
+    and the clock alignment's std, each (N, n_angles) rad, independent of the filter's and each other.
 
     Grid rows the platform log does not reach are left empty (NaN angles and std, status
     bridged): there A(t) is the log's end pose held, and the angles measured from it are
@@ -271,18 +281,18 @@ def _results(timeline: Timeline, xs, Ps, std_calib, A_nom, layout: StateLayout, 
     rig = session.rig
     e = timeline.grid_event
     x, std = xs[e], np.sqrt(np.einsum("nii->ni", Ps[e]))
-    q, q_std, q_filter, q_calib = (np.full((len(e), 4), np.nan) for _ in range(4))
+    q, q_std, q_filter, q_calib, q_timing = (np.full((len(e), 4), np.nan) for _ in range(5))
     q[:, : layout.n_angles] = x[:, layout.angles]
     q_filter[:, : layout.n_angles] = std[:, layout.angles]
-    q_calib[:, : layout.n_angles] = std_calib
-    q_std[:, : layout.n_angles] = np.hypot(std[:, layout.angles], std_calib)
+    q_calib[:, : layout.n_angles], q_timing[:, : layout.n_angles] = std_parts
+    q_std[:, : layout.n_angles] = np.sqrt(std[:, layout.angles] ** 2 + std_parts[0] ** 2 + std_parts[1] ** 2)
     off_log = ~pose.covers(timeline.grid_t) if pose else np.zeros(len(e), bool)
     if off_log.any():
         first, last = timeline.grid_t[off_log].min(), timeline.grid_t[off_log].max()
         warn_once(log, ("off log", str(session.path), int(off_log.sum()), round(first, 3), round(last, 3)),
                   "reconstruct: %d frame times (%.3f to %.3f s) lie outside the platform log: their angles are left "
                   "empty (NaN, status bridged)", int(off_log.sum()), first, last)
-        for arr in (q, q_std, q_filter, q_calib):
+        for arr in (q, q_std, q_filter, q_calib, q_timing):
             arr[off_log] = np.nan
     A = A_nom[e] + (x[:, layout.offset] if layout.pivot else 0.0)
     M, K = rig_points(A, np.nan_to_num(q), rig.main_cable_m, rig.link_cable_m if has_payload else None)
@@ -292,6 +302,7 @@ def _results(timeline: Timeline, xs, Ps, std_calib, A_nom, layout: StateLayout, 
                                 "measured", "bridged")
     angles[FILTER_STD_COLUMNS] = np.degrees(q_filter)
     angles[CALIB_STD_COLUMNS] = np.degrees(q_calib)
+    angles[TIMING_STD_COLUMNS] = np.degrees(q_timing)
     aligned = angles.copy()
     roll_pitch = np.degrees(pose(timeline.grid_t)[:, :2]) if pose else np.zeros((len(e), 2))
     roll_pitch[off_log] = np.nan

@@ -129,6 +129,21 @@ def usable_alignment(platform_log: PlatformLog | None, alignment: dict | None) -
     return float(offset), float(drift) if drift is not None and np.isfinite(drift) else 0.0
 
 
+def clock_std(alignment: dict, t_camera: np.ndarray) -> np.ndarray:
+    """The camera-to-platform clock's 1-sigma error (N,) s at camera times t_camera (N,).
+
+    From alignment.json: offset_std_mid_s at t_mid_s and drift_std_ppm about it (the fit's two
+    numbers are nearly uncorrelated there, docs/alignment.md); a file without those extension
+    keys: offset_std_s at t = 0 and the drift std, the correlation left out. Manual: zero.
+    """
+    drift_std = float(alignment.get("drift_std_ppm") or 0.0) * 1e-6
+    if "offset_std_mid_s" in alignment:
+        std0, t0 = float(alignment["offset_std_mid_s"]), float(alignment["t_mid_s"])
+    else:
+        std0, t0 = float(alignment.get("offset_std_s") or 0.0), 0.0
+    return np.hypot(std0, (np.asarray(t_camera, float) - t0) * drift_std)
+
+
 class PlatformPose:
     """The platform log as smooth functions of camera time (cubic splines of each channel)."""
 
@@ -147,6 +162,11 @@ class PlatformPose:
         """(N,) bool: the camera time maps inside the log."""
         tp = platform_time(t_camera, self.offset_s, self.drift_ppm)
         return (tp >= self.log.t_s[0]) & (tp <= self.log.t_s[-1])
+
+    def suspension_rate(self, A_S: np.ndarray, t_camera: np.ndarray, h_s: float = 0.005) -> np.ndarray:
+        """dA/dt (N, 3) m/s of the ship-frame point A_S at camera times (N,), by central differences."""
+        t = np.asarray(t_camera, float)
+        return (self.suspension_point(A_S, t + h_s) - self.suspension_point(A_S, t - h_s)) / (2 * h_s)
 
     def suspension_point(self, A_S: np.ndarray, t_camera: np.ndarray) -> np.ndarray:
         """A(t) (N, 3) in W for the ship-frame point A_S (3,)."""

@@ -38,6 +38,7 @@ INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")  # jaco
 BOARD_SIGMA_FLOOR_PX = 0.05  # corner noise per coordinate assumed at least this (px)
 ANGLE_PRIOR_RAD = 0.5  # weak prior in the gain: an unobservable angle gets a large, finite std
 FD_STEP_RAD = 1e-6
+FD_STEP_M = 1e-6  # finite-difference step of A along its velocity
 
 
 def _projection_jacobian(cal: CameraCalibration, points_W: np.ndarray) -> np.ndarray:
@@ -152,12 +153,12 @@ def board_corners(session: Session, camera: str) -> np.ndarray | None:
     return world_board_points(session.board, cam.board_origin_m, cam.board_x_axis, cam.board_y_axis)
 
 
-def calibration_std(h: MarkerProjector, x: np.ndarray, A: np.ndarray, cam_roles: list[np.ndarray],
-                    sigma_px: np.ndarray, param_covs: list[np.ndarray]) -> np.ndarray:
-    """Per-frame std (N, a) rad of the angles from the cameras' calibration errors.
+def _camera_gains(h: MarkerProjector, x: np.ndarray, A: np.ndarray, cam_roles: list[np.ndarray],
+                  sigma_px: np.ndarray) -> list[tuple[int, np.ndarray]]:
+    """Per camera c with roles: (c, G_c (N, a, m_c)), the least-squares gain of its pixels on the angles.
 
-    x (N, n) smoothed states, A (N, 3) nominal suspension points; cam_roles[c] (k_c,) the
-    roles camera c measures; sigma_px (n_cam,) the filter's pixel noise; param_covs[c] (15, 15).
+    G_c = (H' W H + L)^-1 H_c' W_c over all cameras' H (see the module docstring): a systematic
+    pixel shift dz_c of camera c moves the angles by G_c dz_c.
     """
     lay = h.layout
     N, a = len(x), lay.n_angles
@@ -166,23 +167,51 @@ def calibration_std(h: MarkerProjector, x: np.ndarray, A: np.ndarray, cam_roles:
     X[:, 1:, lay.angles] += FD_STEP_RAD * np.eye(a)
     A_rep = np.repeat(A, 1 + a, axis=0)
     info = np.tile(np.eye(a) / ANGLE_PRIOR_RAD**2, (N, 1, 1))  # H' W H + L, (N, a, a)
-    parts = []
+    weighted = []
     for c, roles in enumerate(cam_roles):
         if len(roles) == 0:
             continue
         Z = h(X.reshape(-1, lay.n), A_rep, c, roles).reshape(N, 1 + a, -1)
         H = np.swapaxes(Z[:, 1:] - Z[:, :1], 1, 2) / FD_STEP_RAD  # (N, m_c, a)
         info += np.einsum("nma,nmb->nab", H, H) / sigma_px[c] ** 2
+        weighted.append((c, H / sigma_px[c] ** 2))
+    info_inv = np.linalg.inv(info)
+    return [(c, np.einsum("nab,nmb->nam", info_inv, HW)) for c, HW in weighted]
+
+
+def calibration_std(h: MarkerProjector, x: np.ndarray, A: np.ndarray, cam_roles: list[np.ndarray],
+                    sigma_px: np.ndarray, param_covs: list[np.ndarray]) -> np.ndarray:
+    """Per-frame std (N, a) rad of the angles from the cameras' calibration errors.
+
+    x (N, n) smoothed states, A (N, 3) nominal suspension points; cam_roles[c] (k_c,) the
+    roles camera c measures; sigma_px (n_cam,) the filter's pixel noise; param_covs[c] (15, 15).
+    Cameras err independently: Cov(q) = sum_c G_c C_c G_c'.
+    """
+    N = len(x)
+    cov = np.zeros((N, h.layout.n_angles, h.layout.n_angles))
+    for c, G in _camera_gains(h, x, A, cam_roles, sigma_px):
+        roles = cam_roles[c]
         R, t = h.poses[c]
         P = h.points(x, A)[:, roles, :].reshape(-1, 3)
         if h.sphere_correction:
             P = sphere_image_centre(R, t, P, np.tile(h.radii[roles], N))
         Jc = _projection_jacobian(h.cals[c], P).reshape(N, 2 * len(roles), 15)
         C = np.einsum("nmp,pq,nlq->nml", Jc, param_covs[c], Jc)  # pixel covariance (N, m_c, m_c)
-        parts.append((H / sigma_px[c] ** 2, C))
-    info_inv = np.linalg.inv(info)
-    cov = np.zeros((N, a, a))
-    for HW, C in parts:
-        G = np.einsum("nab,nmb->nam", info_inv, HW)  # gain of this camera's pixels (N, a, m_c)
         cov += np.einsum("nam,nml,nbl->nab", G, C, G)
     return np.sqrt(np.einsum("naa->na", cov))
+
+
+def timing_std(h: MarkerProjector, x: np.ndarray, A: np.ndarray, A_rate: np.ndarray, cam_roles: list[np.ndarray],
+               sigma_px: np.ndarray, clock_std_s: np.ndarray) -> np.ndarray:
+    """Per-frame std (N, a) rad of the angles from the camera-to-platform clock's uncertainty.
+
+    A clock error dt puts the log's suspension point A at A + A_rate dt: every camera's hook and
+    payload pixels are then predicted off by dz_c = dz_c/dA A_rate dt, the same dt for all, so
+    dq = sum_c G_c dz_c, std = |dq / dt| clock_std_s. A (N, 3), A_rate (N, 3) m/s; clock_std_s (N,).
+    """
+    step = FD_STEP_M / np.maximum(np.linalg.norm(A_rate, axis=1, keepdims=True), 1e-12)  # s, per frame
+    dq_dt = np.zeros((len(x), h.layout.n_angles))
+    for c, G in _camera_gains(h, x, A, cam_roles, sigma_px):
+        dz = (h(x, A + A_rate * step, c, cam_roles[c]) - h(x, A, c, cam_roles[c])) / step  # (N, m_c) px/s
+        dq_dt += np.einsum("nam,nm->na", G, dz)
+    return np.abs(dq_dt) * clock_std_s[:, None]

@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 
 from fake_results import DT, cameras, write_session
-from pipeline.error_budget import calibration_rms, estimate_error_budget, record_calibration_rms
+from pipeline.error_budget import calibration_rms, estimate_error_budget, record_std_rms
 from pipeline.error_budget_twin import Twin, exact_tracks, render_twin
 from pipeline.io_utils import write_csv_atomic, write_json_atomic
 from pipeline.platform_log import read_platform_log
@@ -84,8 +84,9 @@ def test_budget_predicts_the_actual_error_within_1_5x(synthetic_run):
         actual = float(np.sqrt(np.mean((angles[f"{a}_deg"].to_numpy()[keep] - truth[:, i]) ** 2)))
         predicted = budget["angles"][a]["total_deg"]
         assert actual / 1.5 <= predicted <= 1.5 * actual, (a, predicted, actual)
-    assert set(budget["angles"]["theta1"]["sources"]) == {"pixel_noise", "calibration", "sphere_bias",
-                                                          "motion_blur", "timing_jitter", "dropped_frames"}
+    assert set(budget["angles"]["theta1"]["sources"]) == {"pixel_noise", "calibration", "sphere_bias", "motion_blur",
+                                                          "timing_jitter", "dropped_frames", "clock_alignment"}
+    assert budget["angles"]["theta1"]["sources"]["clock_alignment"] == 0.0  # no platform log: no clock to align
     assert budget["angles"]["theta1"]["sources"]["calibration"] == 0.0  # rms_px 0: an exact calibration
     assert budget["calibration_term"] == "linear, whole record"
     assert budget["calibration_monte_carlo_deg"]["theta1"] == 0.0
@@ -144,7 +145,7 @@ def test_calibration_term_covers_the_whole_record():
     t = np.arange(0.0, 30.0, 0.03)
     angles = pd.DataFrame({"t_s": t, "theta1_std_calib_deg": np.where(t < 6.0, 0.02, 0.08),
                            "psi1_std_calib_deg": np.nan})
-    term = record_calibration_rms(angles)
+    term = record_std_rms(angles, "calib")
     assert term["theta1"] == pytest.approx(np.sqrt(0.2 * 0.02**2 + 0.8 * 0.08**2), rel=0.01)
     assert "psi1" not in term  # a column without numbers (a single pendulum's payload) gives no term
-    assert record_calibration_rms(angles[["t_s"]]) == {}  # another tool's angles.csv: the Monte Carlo is used
+    assert record_std_rms(angles[["t_s"]], "calib") == {}  # another tool's angles.csv: the Monte Carlo is used

@@ -164,6 +164,33 @@ def test_moving_platform_from_log_and_alignment(tmp_path):
     assert np.sqrt(np.mean(angle_errors(bad.angles, truth)[:, 0] ** 2)) > 5 * rmse[0]
 
 
+def test_clock_std_is_the_angles_response_to_a_clock_error(tmp_path):
+    """The timing std (angles.csv *_std_timing_deg) is |dq/dt| times the alignment's clock std:
+    reconstructing the same tracks with the offset moved by 2 ms moves each angle by about
+    std_timing * 2 ms / clock std, frame by frame; with a drift std it grows away from t_mid."""
+    offset, shift = 3.25, 0.002
+    session = make_session(tmp_path / "s")
+    cals = two_cameras()
+    tracks, _, _ = synth_tracks(session, cals, SynthConfig(duration_s=6.0, platform_offset_s=offset, seed=13))
+    platform_log_frame(6.0, offset).to_csv(tmp_path / "platform.csv", index=False)
+    plog = read_platform_log(tmp_path / "platform.csv")
+    clock = {"method": "auto", "offset_s": offset, "drift_ppm": 0.0, "offset_std_s": 0.001, "drift_std_ppm": 0.0,
+             "offset_std_mid_s": 0.001, "t_mid_s": 3.0}
+    rec = reconstruct_exact(session, tracks, cals, plog, clock)
+    moved = reconstruct_exact(session, tracks, cals, plog, {**clock, "offset_s": offset + shift})
+    cols = ["theta1_deg", "psi1_deg"]
+    change = np.abs(moved.angles[cols].to_numpy() - rec.angles[cols].to_numpy())
+    predicted = rec.angles[["theta1_std_timing_deg", "psi1_std_timing_deg"]].to_numpy() * shift / 0.001
+    inner = slice(30, -30)  # the smoother's ends follow the last pixels less closely
+    assert np.median(predicted[inner]) > 0.005  # the platform moves A by ~0.3 mm per 2 ms here
+    np.testing.assert_allclose(np.median(change[inner], axis=0), np.median(predicted[inner], axis=0), rtol=0.25)
+    drifting = reconstruct_exact(session, tracks, cals, plog, {**clock, "offset_std_mid_s": 0.0, "drift_std_ppm": 100.0})
+    timing = drifting.angles["theta1_std_timing_deg"].to_numpy()
+    assert timing[np.argmin(np.abs(drifting.t_s - 3.0))] < 1e-9 < timing[5]
+    assert np.allclose(reconstruct_exact(session, tracks, cals, plog, {**clock, "method": "manual",
+                       "offset_std_mid_s": 0.0, "offset_std_s": 0.0}).angles["theta1_std_timing_deg"], 0.0)
+
+
 def test_frames_beyond_the_platform_log_are_left_empty(tmp_path):
     """A log ending at 9.3 s of a 10 s record: there A(t) is unknown, so the angles are NaN and
     bridged, and the covered part keeps its accuracy (the pixels beyond do not pull it)."""

@@ -125,7 +125,8 @@ def platform_motion(session: Session, alignment: dict | None) -> PlatformMotion:
         return still_motion()
     offset = (alignment or {}).get("offset_s") or 0.0
     drift = (alignment or {}).get("drift_ppm") or 0.0
-    return log_motion(read_platform_log(session.platform.log), offset, drift)
+    # the log as the reconstruction used it (smoothed when sampled much faster than the camera)
+    return log_motion(read_platform_log(session.platform.log).as_camera_sees_it(session.frame_interval_s), offset, drift)
 
 
 def rig_trajectory(session: Session, motion: PlatformMotion, t: np.ndarray, q_deg: np.ndarray) -> dict[str, np.ndarray]:
