@@ -339,3 +339,20 @@ def open_frames(camera: Camera, frame_interval_s: float,
     frames; without it, the first readable frame sets the size. workers: see FrameSource.
     """
     return FrameSource(camera, frame_interval_s, image_size, workers)
+
+
+def check_calibration_size(camera: Camera, image_size: tuple[int, int], frame_interval_s: float) -> None:
+    """DataError when the camera's frames (its first readable one) are not image_size (width, height),
+    the size its calibration is for.
+
+    Pixels of another size mean another sensor window or scaling: the intrinsics do not apply,
+    and every frame would be a bad frame (one warning each) before a later stage failed for want
+    of tracks.
+    """
+    frame_size = open_frames(camera, frame_interval_s).image_size
+    if tuple(frame_size) == tuple(image_size):
+        return
+    origin = (f"{camera.calibration} (key image_size)" if camera.calibration is not None
+              else f"its board images {camera.intrinsics_images}")
+    raise DataError(f"camera '{camera.name}': its frames ({camera.source}) are {frame_size[0]}x{frame_size[1]} but "
+                    f"its calibration, from {origin}, is for {image_size[0]}x{image_size[1]}")

@@ -11,6 +11,7 @@ and the previous results intact (or, for a recoverable fault, the run going on).
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import os
 import shutil
@@ -141,6 +142,17 @@ def test_camera_with_no_calibration(case, capsys):
 def test_calibration_file_named_but_absent(case, capsys):
     (case[0] / "calib" / "cam1.json").unlink()
     assert_fails(capsys, *case, "track", 4, "cam1.json")
+
+
+def test_calibration_for_another_image_size(case, capsys):
+    """Frames of another size than the calibration's: one error naming the file and the key,
+    not one warning per frame and a later stage failing for want of tracks."""
+    path = case[0] / "calib" / "cam1.json"
+    data = json.loads(path.read_text())
+    data["image_size"] = [2 * data["image_size"][0], 2 * data["image_size"][1]]
+    path.write_text(json.dumps(data))
+    err = assert_fails(capsys, *case, "calibrate", 4, "camera 'cam1'", "cam1.json (key image_size)", "is for")
+    assert "differs from" not in err
 
 
 def test_board_images_without_a_board(case, capsys):
