@@ -130,6 +130,7 @@ class MarkerProjector:
                  L2: float | None, radii: np.ndarray, sphere_correction: bool = True):
         self.cals = calibrations
         self.poses = [(c.R, np.asarray(c.tvec, float)) for c in calibrations]
+        self.lenses = [_lens(c) for c in calibrations]  # None: a lens model only OpenCV projects (tilted)
         self.layout, self.L1, self.L2 = layout, L1, L2
         self.radii = np.asarray(radii, float)
         self.sphere_correction = sphere_correction
@@ -150,30 +151,71 @@ class MarkerProjector:
         numpy version was half of every filter update; a test checks they agree).
         """
         lay = self.layout
-        A_s = A + sigmas[:, lay.offset] if lay.pivot else np.broadcast_to(A, (len(sigmas), 3))
+        # A (3,) or (S, 3) -> (S, 3) or (1, 3): a single A is not copied per sigma point
+        A_s = A + sigmas[:, lay.offset] if lay.pivot else np.asarray(A, float).reshape(-1, 3)
         q = np.zeros((len(sigmas), 4))
         q[:, : lay.n_angles] = sigmas[:, lay.angles]
         R, t = self.poses[cam]
-        P = _apparent_marker_points(q, np.ascontiguousarray(A_s), self.L1, self.L2 or 0.0,
-                                    np.asarray(roles, np.int64), self.radii, R, t, self.sphere_correction)
-        return self.cals[cam].project(P).reshape(len(sigmas), 2 * len(roles))
+        args = (q, np.ascontiguousarray(A_s), self.L1, self.L2 or 0.0, np.asarray(roles, np.int64), self.radii, R, t,
+                self.sphere_correction)
+        if self.lenses[cam] is not None:
+            return _marker_pixels(*args, *self.lenses[cam])
+        return self.cals[cam].project(_apparent_marker_points(*args)).reshape(len(sigmas), 2 * len(roles))
 
 
 @njit(**NJ)
 def _apparent_marker_points(q, A, L1, L2, roles, radii, R, t, correct):  # pragma: no cover - compiled
-    """q (S, 4), A (S, 3) -> (S*k, 3) world points of roles (k,), sigma-major; L2 = 0: no payload."""
+    """q (S, 4), A (S, 3) or (1, 3) (one A for all) -> (S*k, 3) world points of roles (k,), sigma-major;
+    L2 = 0: no payload."""
     S, k = q.shape[0], roles.shape[0]
     out = np.empty((S * k, 3))
     for s in range(S):
+        a = s if A.shape[0] > 1 else 0
         u1 = swing_frame(q[s, 0], q[s, 1])[0]
         u2 = swing_frame(q[s, 2], q[s, 3])[0]
         for j in range(k):
             for c in range(3):
-                M = A[s, c] + L1 * u1[c]
+                M = A[a, c] + L1 * u1[c]
                 out[s * k + j, c] = (M if roles[j] == 0 else (M + L2 * u2[c] if L2 > 0.0 else np.nan)
-                                     if roles[j] == 1 else A[s, c])
+                                     if roles[j] == 1 else A[a, c])
             if correct:
                 _apparent_centre(out[s * k + j], R, t, radii[roles[j]])
+    return out
+
+
+def _lens(cal: CameraCalibration) -> tuple[float, float, float, float, np.ndarray] | None:
+    """(fx, fy, cx, cy, d (12,): k1 k2 p1 p2 k3 k4 k5 k6 s1 s2 s3 s4) for :func:`_marker_pixels`, or None
+    for a tilted sensor model (14 numbers with a tilt), which only cv2.projectPoints applies."""
+    dist = np.asarray(cal.dist, float).ravel()
+    if dist.size > 12 and np.any(dist[12:]):
+        return None
+    d = np.zeros(12)
+    d[:min(dist.size, 12)] = dist[:12]
+    K = np.asarray(cal.K, float)
+    return float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), d
+
+
+@njit(**NJ)
+def _marker_pixels(q, A, L1, L2, roles, radii, R, t, correct, fx, fy, cx, cy, d):  # pragma: no cover - compiled
+    """_apparent_marker_points projected as cv2.projectPoints does (pinhole, then OpenCV's radial
+    (rational), tangential and thin-prism distortion): (S, 2k) pixels, in one pass.
+
+    cv2.projectPoints was a third of every filter update, most of it in argument conversion.
+    """
+    P = _apparent_marker_points(q, A, L1, L2, roles, radii, R, t, correct)
+    out = np.empty((q.shape[0], 2 * roles.shape[0]))
+    flat = out.reshape(-1)
+    for i in range(P.shape[0]):
+        X = R[0, 0] * P[i, 0] + R[0, 1] * P[i, 1] + R[0, 2] * P[i, 2] + t[0]
+        Y = R[1, 0] * P[i, 0] + R[1, 1] * P[i, 1] + R[1, 2] * P[i, 2] + t[1]
+        Z = R[2, 0] * P[i, 0] + R[2, 1] * P[i, 1] + R[2, 2] * P[i, 2] + t[2]
+        x, y = X / Z, Y / Z
+        r2 = x * x + y * y
+        r4, r6 = r2 * r2, r2 * r2 * r2
+        radial = (1.0 + d[0] * r2 + d[1] * r4 + d[4] * r6) / (1.0 + d[5] * r2 + d[6] * r4 + d[7] * r6)
+        xd = x * radial + 2.0 * d[2] * x * y + d[3] * (r2 + 2.0 * x * x) + d[8] * r2 + d[9] * r4
+        yd = y * radial + d[2] * (r2 + 2.0 * y * y) + 2.0 * d[3] * x * y + d[10] * r2 + d[11] * r4
+        flat[2 * i], flat[2 * i + 1] = fx * xd + cx, fy * yd + cy
     return out
 
 

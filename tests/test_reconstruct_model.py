@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
+import pytest
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from scipy.integrate import quad_vec
 from scipy.linalg import expm
@@ -136,3 +139,22 @@ def test_measurement_function_kernel_equals_the_numpy_geometry():
         R, t = h.poses[1]
         expected = cals[1].project(sphere_image_centre(R, t, P, np.tile(h.radii[roles], len(sigmas))))
         np.testing.assert_allclose(h(sigmas, A_S, 1, np.array(roles)), expected.reshape(len(sigmas), -1), atol=1e-9)
+
+
+@pytest.mark.parametrize("dist", [[-0.2, 0.08, 0.001, -0.002, -0.01],  # the contract's five
+                                  [-0.2, 0.08, 0.001, -0.002, -0.01, 0.05, -0.02, 0.01],  # rational
+                                  [-0.2, 0.08, 0.001, -0.002, -0.01, 0.05, -0.02, 0.01, 1e-3, -2e-3, 3e-3, -1e-3],
+                                  [-0.2, 0.08, 0.001, -0.002, -0.01, 0.05, -0.02, 0.01, 0, 0, 0, 0, 0.01, -0.02]])
+def test_measurement_function_projects_every_lens_model_as_opencv(dist):
+    """The filter's own projection (numba) = cv2.projectPoints for OpenCV's lens models; a tilted
+    sensor (14 numbers) is projected by OpenCV itself."""
+    from pipeline.ukf_model import MarkerProjector
+    cal = dataclasses.replace(look_at_camera("c0", OBLIQUE), dist=np.array(dist))
+    layout = StateLayout(4, False)
+    h = MarkerProjector([cal], layout, 1.0, 0.5, np.array([0.05, 0.04, 0.02]))
+    sigmas = np.random.default_rng(1).normal(0.0, 0.4, (2 * layout.n + 1, layout.n))  # up to ~60 deg swings
+    roles = np.array([0, 1, 2])
+    P = h.points(sigmas, A_S)[:, roles, :].reshape(-1, 3)
+    R, t = h.poses[0]
+    expected = cal.project(sphere_image_centre(R, t, P, np.tile(h.radii[roles], len(sigmas))))
+    np.testing.assert_allclose(h(sigmas, A_S, 0, roles), expected.reshape(len(sigmas), -1), atol=1e-8)
