@@ -33,7 +33,8 @@ from pipeline.frames import Frame, open_frames
 from pipeline.progress import progress
 from pipeline.session import Session
 from pipeline.track_centre import contrast_centroid, edge_signal_bright, silhouette_centre
-from pipeline.track_detect import Blob, bright_score, color_reference, color_score, crop, find_blobs, full_scale
+from pipeline.track_detect import (Blob, bright_score, color_reference, color_score, crop, data_full_scale,
+                                   find_blobs)
 from pipeline.track_identify import (MarkerPrior, assign, blob_problem, blob_quality, cable_limits, merge_blob,
                                      cable_violations, marker_priors)
 
@@ -52,11 +53,11 @@ class _State:
 
 
 def _scorer(prior: MarkerPrior):
-    """Score function ROI -> (h, w) float32 for this marker's appearance."""
+    """Score function (ROI, the data's full scale) -> (h, w) float32 for this marker's appearance."""
     if prior.marker.appearance == "bright":
         return bright_score
     direction, rel = color_reference(prior.marker.bgr)
-    return lambda roi: color_score(roi, direction, rel)
+    return lambda roi, scale: color_score(roi, direction, rel, scale)
 
 
 class CameraTracker:
@@ -75,6 +76,7 @@ class CameraTracker:
             self.groups.setdefault(prior.group, []).append(name)
         self._warned_grey = False
         self._scored: list[tuple] = []
+        self.scale: float | None = None  # the data's full scale, from the camera's first frame (data_full_scale)
 
     def predict(self, name: str, t_s: float) -> tuple[np.ndarray, float, tuple[int, int, int, int]]:
         """Prediction (2,) px, reach (px) and search box (x0, y0, x1, y1) for one marker."""
@@ -105,16 +107,16 @@ class CameraTracker:
         min_area = max(3.0, 0.05 * np.pi * r * r)
         pixels = roi.shape[0] * roi.shape[1]
         if pixels <= COARSE_PX:
-            score = score_fn(roi)
+            score = score_fn(roi, self.scale)
             self._scored.append((self.priors[name].group, off, score))
             return find_blobs(score, off, min_area)
         k = math.ceil(math.sqrt(pixels / COARSE_PX))
         small = cv2.resize(roi, (roi.shape[1] // k, roi.shape[0] // k), interpolation=cv2.INTER_AREA)
         blobs = []
-        for coarse in find_blobs(score_fn(small), (0, 0), max(1.0, min_area / (k * k))):
+        for coarse in find_blobs(score_fn(small, self.scale), (0, 0), max(1.0, min_area / (k * k))):
             cu, cv_, half = off[0] + (coarse.u + 0.5) * k, off[1] + (coarse.v + 0.5) * k, 3 * coarse.radius * k + 4
             sub, sub_off = crop(image, (int(cu - half), int(cv_ - half), int(cu + half) + 1, int(cv_ + half) + 1))
-            fine = find_blobs(score_fn(sub), sub_off, min_area)
+            fine = find_blobs(score_fn(sub, self.scale), sub_off, min_area)
             if fine:
                 blobs.append(max(fine, key=lambda b: b.area))
         return blobs
@@ -126,6 +128,8 @@ class CameraTracker:
         if frame.image is None:
             results = {name: (np.nan, np.nan, 0.0, "missing") for name in self.priors}
         else:
+            if self.scale is None:
+                self.scale = data_full_scale(frame.image)
             for names in self.groups.values():
                 results.update(self._process_group(frame, names))
         self._check_cables(results)
@@ -181,11 +185,11 @@ class CameraTracker:
         roi, (x0, y0) = crop(image, box)
         guide = self._cached_score(self.priors[name].group, x0, y0, roi.shape[:2])
         if guide is None:
-            guide = self.scorers[name](roi)
+            guide = self.scorers[name](roi, self.scale)
         grey = edge_signal_bright(roi)
         fit = silhouette_centre(grey, (blob.u - x0, blob.v - y0), blob.radius, guide, passes=1)
         if fit is None:
-            fit = contrast_centroid(grey, (blob.u - x0, blob.v - y0), blob.radius, MIN_GREY_CONTRAST * full_scale(roi))
+            fit = contrast_centroid(grey, (blob.u - x0, blob.v - y0), blob.radius, MIN_GREY_CONTRAST * self.scale)
         return (blob.u, blob.v) if fit is None else (float(fit[0] + x0), float(fit[1] + y0))
 
     def _cached_score(self, group: tuple, x0: int, y0: int, shape: tuple[int, int]) -> np.ndarray | None:

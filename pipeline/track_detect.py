@@ -53,6 +53,20 @@ def full_scale(image: np.ndarray) -> float:
     return float(np.iinfo(image.dtype).max) if image.dtype.kind in "ui" else 1.0
 
 
+def data_full_scale(image: np.ndarray) -> float:
+    """Full scale of the data an image holds: 2^b - 1 for the fewest bits b (8, 10, 12, 14 or 16)
+    that hold its largest value, for 16-bit frames; the dtype's full scale otherwise.
+
+    A 10-, 12- or 14-bit sensor often writes its values unscaled into 16-bit frames (GenICam's
+    unpacked Mono12 / BayerRG12 are LSB-aligned): measured against 65535 such a frame is 16
+    times too dark, the colour score's dark floor swamps every marker and none is found.
+    """
+    if image.dtype != np.uint16:
+        return full_scale(image)
+    top = int(image.max())
+    return float(next((2**b - 1 for b in (8, 10, 12, 14) if top < 2**b), 65535))
+
+
 def color_reference(bgr) -> tuple[np.ndarray, float]:
     """Unit chroma direction (3,) of a BGR colour and its relative chroma |chroma| / grey."""
     ref = np.asarray(bgr, float)
@@ -63,9 +77,10 @@ def color_reference(bgr) -> tuple[np.ndarray, float]:
     return (chroma / norm).astype(np.float32), norm / max(float(ref.mean()), 1.0)
 
 
-def color_score(roi: np.ndarray, direction: np.ndarray, rel_chroma: float) -> np.ndarray:
-    """Colour score (h, w) float32 of a BGR ROI (h, w, 3), any integer dtype."""
-    return _color_score(roi, np.float32(1.0 / full_scale(roi)), direction.astype(np.float32),
+def color_score(roi: np.ndarray, direction: np.ndarray, rel_chroma: float, scale: float | None = None) -> np.ndarray:
+    """Colour score (h, w) float32 of a BGR ROI (h, w, 3), any integer dtype; scale: the data's full
+    scale (:func:`data_full_scale`), default the dtype's."""
+    return _color_score(roi, np.float32(1.0 / (scale or full_scale(roi))), direction.astype(np.float32),
                         np.float32(rel_chroma), np.float32(DARK_FLOOR))
 
 
@@ -87,11 +102,11 @@ def _color_score(roi, scale, direction, rel_chroma, dark_floor):  # pragma: no c
     return out
 
 
-def bright_score(roi: np.ndarray) -> np.ndarray:
-    """Bright-blob score (h, w) float32 of a grey (or BGR, converted) ROI."""
+def bright_score(roi: np.ndarray, scale: float | None = None) -> np.ndarray:
+    """Bright-blob score (h, w) float32 of a grey (or BGR, converted) ROI; scale as in color_score."""
     if roi.ndim == 3:
         roi = cv2.cvtColor(roi, cv2.COLOR_BGR2GRAY)
-    x = roi.astype(np.float32) * np.float32(1.0 / full_scale(roi))
+    x = roi.astype(np.float32) * np.float32(1.0 / (scale or full_scale(roi)))
     background = float(np.median(x))
     contrast = max(float(x.max()) - background, MIN_CONTRAST)
     return np.clip((x - background) / contrast, 0.0, 1.0)

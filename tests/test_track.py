@@ -9,6 +9,7 @@ import synthetic_scenes as ss
 from calibration import calibrate_camera
 from pipeline.session import load_session
 from pipeline.track import COLUMNS, track_session
+from pipeline.track_detect import data_full_scale
 
 T = np.arange(36) * 0.02
 
@@ -99,6 +100,26 @@ def test_bright_markers_on_sixteen_bit_grey_with_gaps_and_a_bad_frame(tmp_path):
     # retro-reflective spheres (ambient 0.85): intensity weights still lean to the lit side a little
     assert np.linalg.norm(_uv(tracks, "hook")[good] - cal.project(M)[good], axis=1).max() < 0.4
     assert np.linalg.norm(_uv(tracks, "payload")[good] - cal.project(K)[good], axis=1).max() < 0.4
+
+
+@pytest.mark.parametrize("bits", [10, 12])
+def test_colour_markers_in_sixteen_bit_frames_holding_fewer_bits(tmp_path, bits):
+    """A 10- or 12-bit sensor writing its values unscaled into 16-bit PNGs (as GenICam's unpacked
+    formats do): the frames are 16-64x darker than 16-bit full scale, and the dark floor of the
+    colour score had hidden every marker. The data's own full scale is used: the same tracks."""
+    frames, truth = ss.rig_frames(T[:12], np.random.default_rng(6))
+    shift = 8 - bits  # 8-bit values -> `bits`-bit values, in uint16
+    deep = [(f.astype(np.uint16) << -shift) | np.uint16(2 ** (-shift) - 1) for f in frames]
+    tracks = _track(ss.write_session(tmp_path, deep))
+    assert (tracks.status == "ok").all()
+    assert np.linalg.norm(_uv(tracks, "hook") - truth[:, 0], axis=1).max() < 0.3
+    assert np.linalg.norm(_uv(tracks, "payload") - truth[:, 1], axis=1).max() < 0.3
+
+
+def test_data_full_scale_of_frames():
+    assert data_full_scale(np.full((2, 2), 255, np.uint8)) == 255
+    assert [data_full_scale(np.array([v], np.uint16)) for v in (200, 1000, 4095, 4096, 40000)] == \
+        [255, 1023, 4095, 16383, 65535]
 
 
 def test_video_source(tmp_path):
