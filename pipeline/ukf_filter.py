@@ -169,8 +169,9 @@ def _update(setup: FilterSetup, x, P, g: Group, run: FilterRun, score: bool):
                                          np.asarray(g.z, float))
     ok = d2 <= setup.gate_chi2
     run.accepted[g.index] = ok
-    run.n_gated += int((~ok).sum())
-    run.n_used += int(ok.sum())
+    n_ok = int(np.count_nonzero(ok))
+    run.n_gated += len(ok) - n_ok
+    run.n_used += n_ok
     if score:  # truncated likelihood: a gated marker counts as if exactly on the gate
         run.nis += float(np.minimum(d2, setup.gate_chi2).sum())
         run.logdet += float(logdet2.sum())
@@ -185,12 +186,12 @@ def _update(setup: FilterSetup, x, P, g: Group, run: FilterRun, score: bool):
     # its weight is 1/2500); with one camera nothing changes (on the real film2 video, re-using
     # its gated hook made the filter restart 37 times instead of 4).
     now = setup.times[g.event]
-    use = ok | _seen_elsewhere(run, g, now)
+    use = ok if n_ok == len(ok) else ok | _seen_elsewhere(run, g, now)
     run.last_accepted.update({(g.cam, int(r)): now for r in g.roles[ok]})
     if not use.any():
         return x, P
     extra_var = r_var * (np.maximum(d2 / setup.gate_chi2, 1.0) - 1.0)  # (k,) per marker: R_eff = R + extra
-    return _gain_update(x, P, S, Pxz, y, np.flatnonzero(use), extra_var)
+    return _gain_update(x, P, S, Pxz, y, np.nonzero(use)[0], extra_var)
 
 
 @njit(nogil=True, cache=True)
