@@ -28,6 +28,8 @@ def angle_scores(truth: pd.DataFrame, angles: pd.DataFrame) -> dict:
     out = {}
     for a in ANGLES:
         est = angles[np.isfinite(angles[f"{a}_deg"])]
+        if est.empty:  # a single pendulum's payload angles
+            continue
         ref = t[f"{a}_deg"].reindex(np.round(est.t_s, 6)).to_numpy()
         ok = np.isfinite(ref)
         err = est[f"{a}_deg"].to_numpy()[ok] - ref[ok]
@@ -63,11 +65,17 @@ def score(session: Path, results: Path) -> dict:
         out["alignment"] = {"offset_error_ms": 1e3 * (a["offset_s"] - truth_json["offset_s"]),
                             "offset_std_ms": 1e3 * a["offset_std_s"],
                             "drift_error_ppm": a["drift_ppm"] - truth_json["drift_ppm"], "drift_std_ppm": a["drift_std_ppm"]}
+        if a.get("t_mid_s") is not None:  # the clock where the record is (offset_s extrapolates the drift to t = 0)
+            tm = a["t_mid_s"]
+            mid = lambda o, d: o + (1 + d * 1e-6) * tm  # noqa: E731
+            out["alignment"]["mid_error_ms"] = 1e3 * (mid(a["offset_s"], a["drift_ppm"])
+                                                      - mid(truth_json["offset_s"], truth_json["drift_ppm"]))
+            out["alignment"]["mid_std_ms"] = 1e3 * a["offset_std_mid_s"]
     if (results / "fit.json").exists():
         out["fit"] = fit_scores(truth_json, json.loads((results / "fit.json").read_text()))
     if (results / "error_budget.json").exists():
         budget = json.loads((results / "error_budget.json").read_text())["angles"]
-        for a in ANGLES:
+        for a in set(out["angles"]) & set(budget):
             out["angles"][a]["budget_ratio"] = budget[a]["total_deg"] / out["angles"][a]["rmse_deg"]
     return out
 
@@ -85,8 +93,10 @@ def main() -> None:
               f"budget/actual {v.get('budget_ratio', float('nan')):.2f}")
     if "alignment" in s:
         al = s["alignment"]
+        mid = (f"; at the record's middle {al['mid_error_ms']:+.2f} ms (std {al['mid_std_ms']:.2f})"
+               if "mid_error_ms" in al else "")
         print(f"offset error {al['offset_error_ms']:+.2f} ms (std {al['offset_std_ms']:.2f}); "
-              f"drift error {al['drift_error_ppm']:+.1f} ppm (std {al['drift_std_ppm']:.1f})")
+              f"drift error {al['drift_error_ppm']:+.1f} ppm (std {al['drift_std_ppm']:.1f}){mid}")
     for name, p in s.get("fit", {}).items():
         print(f"{name:28s} {p['value']:.4f} +- {p['std']:.4f}  truth {p['truth']:.4f}  "
               f"error {100 * p['rel_error']:+.1f} %  z {p['z']:+.2f}")

@@ -67,6 +67,7 @@ class CameraCalibration:
 
 
 _REQUIRED = ("K", "dist", "rvec", "tvec")
+SIZE_GUESSED = "image_size_guessed"  # in extra while a file without image_size has only the principal point's guess
 # dist lengths cv2.projectPoints accepts: the contract's [k1, k2, p1, p2, k3] (4: k3 = 0), and, as an
 # extension, the rational (k4-k6), thin-prism (s1-s4) and tilted (tau_x, tau_y) models, kept whole
 DIST_LENGTHS = (4, 5, 8, 12, 14)
@@ -97,9 +98,10 @@ def calibration_from_json(data: dict, source: str = "calibration") -> CameraCali
         if not np.all(np.isfinite(arr)):
             raise DataError(f"{source}: key '{name}' has a non-finite value")
     size = data.get("image_size")
-    if size is None:
-        size = (int(round(2 * K[0, 2])) + 1, int(round(2 * K[1, 2])) + 1)
     extra = {k: v for k, v in data.items() if k not in (*_REQUIRED, "camera", "image_size", "rms_px")}
+    if size is None:  # a stand-in until the frames say (pipeline.frames.calibration_for_frames)
+        size = (int(round(2 * K[0, 2])) + 1, int(round(2 * K[1, 2])) + 1)
+        extra[SIZE_GUESSED] = True
     rms = data.get("rms_px")
     return CameraCalibration(
         camera=str(data.get("camera", "")), image_size=(int(size[0]), int(size[1])), K=K, dist=dist,

@@ -28,6 +28,18 @@ def results_dir(session: Session, out: Path | None) -> Path:
     return Path(out) if out is not None else session.path / "results"
 
 
+def _writable(out: Path, default: bool) -> None:
+    """Create the results folder; an InputError naming it (and --out, for the default one) if it cannot be written."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write_test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        hint = " (the session's own results folder: give another with --out DIR)" if default else ""
+        raise InputError(f"{out}: cannot write the results there: {exc.strerror or exc}{hint}") from None
+
+
 def run(session_path: Path, out: Path | None, from_stage: str | None = None, only: str | None = None) -> int:
     """Run the stages of one session and log a summary; returns the exit code."""
     summary = run_session(session_path, out, from_stage=from_stage, only=only)
@@ -44,8 +56,9 @@ def run_session(session_path: Path, out: Path | None = None, from_stage: str | N
     from pipeline.stages import run_stages
 
     session = load_session(session_path)
+    chosen = out
     out = results_dir(session, out)
-    out.mkdir(parents=True, exist_ok=True)
+    _writable(out, chosen is None)
     write_json_atomic(out / ".stages" / "session.json", {"session": str(session.path.resolve())})
     counter = _WarningCounter()
     file_handler = logging.FileHandler(out / "pipeline.log", encoding="utf-8")

@@ -26,6 +26,8 @@ from pipeline.fit_params import Parameter, apply_values, free_parameters, parame
 from pipeline.fit_residuals import angle_metrics, coloured_covariance, swing_metrics, whiteness
 from pipeline.fit_motion import excitation_motion, renoised
 from pipeline.model import params_from_session, simulate, sinusoidal_motion, still_motion
+from pipeline.model.motion import PlatformMotion
+from pipeline.model.nbkin import KIND_SINE
 from pipeline.platform_log import PlatformLog, check_coverage
 from pipeline.session import ANGLES
 from pipeline.progress import progress
@@ -184,13 +186,15 @@ def fit_session(session, aligned: pd.DataFrame, platform_log: PlatformLog | None
     motion, clock, source, smoothing = _motion(session, platform_log, alignment, data)
     if clock is not None:
         data = _covered(data, platform_log, *clock)
+    aligned_offset, t_ref = None if clock is None else clock[0], float(data.t[0])
+    data, motion, clock = _from_window_start(data, motion, clock, t_ref)
     params = params_from_session(session)
     q0, qd0 = _initial_state(data)
     table = free_parameters(session, parameter_table(params, q0, qd0), clock is not None)
     if not any(p.free for p in table):
         raise StageError(f"{session.toml_path}: key 'fit.free': no free parameter left to fit")
     with ThreadPoolExecutor(N_THREADS) as pool:
-        problem, res, counts = _solve(_Problem(params, table, motion, data, clock, pool, _offset_prior(aligned, data)))
+        problem, res, counts = _solve(_Problem(params, table, motion, data, clock, pool, _offset_prior(aligned, data, t_ref)))
         std, corr, std_summary = _uncertainty(problem, res, platform_log if clock is not None else None)
     n = len(problem.free)
     fitted = [replace(p, value=float(v)) for p, v in zip(problem.free, res.x)]
@@ -200,20 +204,37 @@ def fit_session(session, aligned: pd.DataFrame, platform_log: PlatformLog | None
                for i, v, e, prior in zip(problem.offset_angles, res.x[n:], std[n:], problem.offset_prior)}
     info = {"cost": float(res.cost), **{k: int(v) for k, v in counts.items()}, "status": int(res.status),
             "message": str(res.message), "loss": "soft_l1", "f_scale": F_SCALE, "n_samples": int(problem.mask.sum()),
-            "window_s": [float(data.t[0]), float(data.t[-1])], "excitation": source,
+            "window_s": [t_ref, t_ref + float(data.t[-1])], "excitation": source,
             "excitation_smoothing": smoothing, "std_method": std_summary.pop("method"), "std_detail": std_summary,
-            "alignment_offset_s": None if clock is None else clock[0], "measurement_offsets": offsets,
+            "alignment_offset_s": aligned_offset, "measurement_offsets": offsets,
             "wall_s": time.perf_counter() - started}
     log.info("fit: %d free parameters, cost %.4g, %d simulations, %.2f s", len(fitted), res.cost,
              info["n_simulations"], info["wall_s"])
-    return _result(table, dict(zip([p.name for p in fitted], std[:n])), corr[:n, :n], data, sim, info)
+    return _result(table, dict(zip([p.name for p in fitted], std[:n])), corr[:n, :n],
+                   _Data(data.t + t_ref, data.y, data.w), sim, info)
 
 
-def _offset_prior(aligned: pd.DataFrame, data: _Data) -> np.ndarray:
+def _from_window_start(data: _Data, motion: PlatformMotion, clock: tuple[float, float] | None, t_ref: float):
+    """The window, its excitation and its clock on time since t_ref (camera clock - t_ref).
+
+    The simulations then integrate from t = 0 whatever the camera clock counts: from Unix time
+    (t ~ 1.8e9 s, whose spacing is 2.4e-7 s) every step's time was rounded, the finite-difference
+    Jacobian took that noise for the parameters' effect, and the damping came out 76 % low (z -5.8);
+    rebased, within 10 % as on the same session's other clocks.
+    """
+    if clock is not None:
+        clock = (clock[0] + (1.0 + clock[1] * 1e-6) * t_ref, clock[1])  # same platform time at each sample
+        motion = motion.retimed(*clock)
+    elif motion.kind == KIND_SINE:
+        motion = motion.retimed(t_ref, 0.0)  # the sinusoid keeps its phase on the camera clock
+    return _Data(data.t - t_ref, data.y, data.w), motion, clock
+
+
+def _offset_prior(aligned: pd.DataFrame, data: _Data, t_ref: float) -> np.ndarray:
     """Prior std (4,) deg of each angle's measurement offset: the rms over the window of the
     reconstruction's calibration std (``<angle>_std_calib_deg``, an angles.csv extension);
     0 (no offset) for an angle without that column or without measurements."""
-    inside = aligned["t_s"].between(data.t[0], data.t[-1])
+    inside = aligned["t_s"].between(t_ref + data.t[0], t_ref + data.t[-1])  # data.t: since t_ref
     prior = np.zeros(4)
     for i, a in enumerate(ANGLES):
         col = f"{a}_std_calib_deg"

@@ -13,6 +13,7 @@ decoded, or has another size than expected (given, or the first frame's), yields
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import queue
 import re
@@ -27,6 +28,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from calibration.io import SIZE_GUESSED, CameraCalibration
 from pipeline.errors import DataError
 from pipeline.png_decode import decode_png
 from pipeline.session import Camera
@@ -341,18 +343,22 @@ def open_frames(camera: Camera, frame_interval_s: float,
     return FrameSource(camera, frame_interval_s, image_size, workers)
 
 
-def check_calibration_size(camera: Camera, image_size: tuple[int, int], frame_interval_s: float) -> None:
-    """DataError when the camera's frames (its first readable one) are not image_size (width, height),
-    the size its calibration is for.
+def calibration_for_frames(camera: Camera, cal: CameraCalibration, frame_interval_s: float) -> CameraCalibration:
+    """The calibration, checked against the camera's frames (its first readable one).
 
-    Pixels of another size mean another sensor window or scaling: the intrinsics do not apply,
-    and every frame would be a bad frame (one warning each) before a later stage failed for want
-    of tracks.
+    A file without image_size gets the frames' size. Otherwise a DataError when the sizes
+    differ: pixels of another size mean another sensor window or scaling, the intrinsics do
+    not apply, and every frame would be a bad frame (one warning each) before a later stage
+    failed for want of tracks.
     """
-    frame_size = open_frames(camera, frame_interval_s).image_size
-    if tuple(frame_size) == tuple(image_size):
-        return
+    frame_size = tuple(open_frames(camera, frame_interval_s).image_size)
+    if cal.extra.pop(SIZE_GUESSED, False):
+        log.info("camera '%s': %s states no image_size: the frames' %dx%d is used", camera.name, camera.calibration,
+                 *frame_size)
+        return dataclasses.replace(cal, image_size=frame_size)
+    if frame_size == tuple(cal.image_size):
+        return cal
     origin = (f"{camera.calibration} (key image_size)" if camera.calibration is not None
               else f"its board images {camera.intrinsics_images}")
     raise DataError(f"camera '{camera.name}': its frames ({camera.source}) are {frame_size[0]}x{frame_size[1]} but "
-                    f"its calibration, from {origin}, is for {image_size[0]}x{image_size[1]}")
+                    f"its calibration, from {origin}, is for {cal.image_size[0]}x{cal.image_size[1]}")

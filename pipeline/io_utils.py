@@ -68,7 +68,24 @@ def _nan_to_none(obj):
     return obj
 
 
+FLOAT_DIGITS = 10  # significant digits of a CSV number: 1e-10 relative, below any measurement here
+EXACT_ABOVE = 1e5  # ... except in a column reaching this magnitude: written to full (round-trip) precision
+
+
 def write_csv_atomic(path: str | os.PathLike, frame) -> None:
-    """Write a pandas DataFrame as CSV (no index), atomically."""
+    """Write a pandas DataFrame as CSV (no index), atomically.
+
+    Numbers get FLOAT_DIGITS significant digits, except the columns whose magnitude reaches
+    EXACT_ABOVE, which are written exactly (shortest round-trip form): a camera clock may count
+    Unix time (t_s ~ 1.8e9 s), which ten digits round to whole seconds, and every stage reading
+    tracks.csv then saw its frames a second apart, or at one time.
+    """
+    exact = {c: frame[c].map(_round_trip) for c in frame.columns
+             if frame[c].dtype.kind == "f" and np.nanmax(np.abs(frame[c].to_numpy()), initial=0.0) >= EXACT_ABOVE}
     with atomic_path(path) as tmp:
-        frame.to_csv(tmp, index=False, float_format="%.10g")
+        frame.assign(**exact).to_csv(tmp, index=False, float_format=f"%.{FLOAT_DIGITS}g")
+
+
+def _round_trip(value: float) -> str:
+    """The shortest text that reads back as exactly this float; empty for NaN (as to_csv writes it)."""
+    return "" if np.isnan(value) else repr(float(value))

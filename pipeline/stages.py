@@ -95,12 +95,12 @@ class Stage:
 def _run_calibrate(ctx: Context) -> None:
     from calibration import calibrate_camera
     from calibration.io import save_calibration
-    from pipeline.frames import check_calibration_size
+    from pipeline.frames import calibration_for_frames
 
     for cam in ctx.session.cameras:
         cal = calibrate_camera(ctx.session, cam)
         cal.camera = cam.name
-        check_calibration_size(cam, cal.image_size, ctx.session.frame_interval_s)
+        cal = calibration_for_frames(cam, cal, ctx.session.frame_interval_s)
         save_calibration(cal, ctx.out / "calibration" / f"{cam.name}.json")
         log.info("calibrated %s: reprojection RMS %.3f px", cam.name, cal.rms_px)
 

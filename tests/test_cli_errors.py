@@ -155,6 +155,20 @@ def test_calibration_for_another_image_size(case, capsys):
     assert "differs from" not in err
 
 
+def test_calibration_file_without_image_size_takes_the_frames(case, capsys):
+    """image_size is left out of a calibration file: the frames' size is used (not a guess from the
+    principal point, which then failed as a size mismatch naming a key the file does not have)."""
+    path = case[0] / "calib" / "cam1.json"
+    data = json.loads(path.read_text())
+    size = data.pop("image_size")
+    data["K"][0][2] += 3.0  # a principal point off the image centre
+    path.write_text(json.dumps(data))
+    code, err = _cli(capsys, "calibrate", *case)
+    assert code == 0, err
+    written = json.loads((case[1] / "calibration" / "cam1.json").read_text())
+    assert written["image_size"] == size and "image_size_guessed" not in written
+
+
 def test_board_images_without_a_board(case, capsys):
     boards = case[0] / "calib" / "boards"
     boards.mkdir()
@@ -259,3 +273,14 @@ def test_verbose_flag_before_or_after_the_command():
     from pipeline.__main__ import _parser
     assert [_parser().parse_args(a).verbose for a in (["run", "s"], ["run", "s", "-v"], ["-v", "run", "s"])] == \
         [False, True, True]
+
+
+def test_results_folder_that_cannot_be_written(case, capsys):
+    """A results folder that cannot be made (here: under a file; a read-only session for another
+    user) is one error naming it, not an internal error."""
+    blocker = case[1].parent / "a_file"
+    blocker.write_text("not a folder")
+    code, err = _cli(capsys, "run", case[0], blocker / "results")
+    errors = [line for line in err.splitlines() if line.startswith("ERROR")]
+    assert code == 2 and len(errors) == 1, err
+    assert "a_file/results: cannot write the results there" in errors[0] and "internal error" not in err

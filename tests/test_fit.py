@@ -59,6 +59,21 @@ def test_fit_recovers_k_l_damping_and_state(tmp_path):
     assert back["parameters"]["antiswing.k_l"]["bounds"] == [0.0, None]
 
 
+def test_fit_on_a_camera_clock_counting_unix_time(tmp_path):
+    """t_s ~ 1.8e9 s (a capture tool's wall clock): the same fit as from t = 0. Integrated on the
+    camera clock itself, every step's time was rounded (2.4e-7 s spacing) and the damping came out
+    76 % low on a sweep session."""
+    truth_s, guess_s = _sessions(tmp_path, '["damping", "k_l", "initial_state"]')
+    t = 1_765_770_000.0 + np.arange(0.0, 20.0, synth.FRAME_S)
+    aligned = synth.measured_angles(params_from_session(truth_s), sinusoidal_motion(truth_s.simulation.excitation),
+                                    [10] * 4, [0] * 4, t)
+    result = fit_session(guess_s, aligned, None, None)
+    par = result.to_json()["parameters"]
+    for name, value in TRUTH.items():
+        assert par[name]["value"] == pytest.approx(value, rel=0.2), name
+    assert np.array_equal(result.simulation["t_s"], t) and result.to_json()["window_s"][0] == t[0]
+
+
 def test_fit_driven_by_the_aligned_log_finds_a_residual_offset(tmp_path):
     offset, drift = 3.217, 40.0
     truth_s, guess_s = _sessions(tmp_path, '["k_l", "initial_state", "fit.time_offset_s"]',

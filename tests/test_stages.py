@@ -118,6 +118,24 @@ def test_atomic_write_leaves_no_temporary_and_readable_mode(tmp_path):
     assert [p.name for p in target.parent.iterdir()] == ["a.json"]
 
 
+def test_csv_times_on_a_unix_clock_read_back_exactly(tmp_path):
+    """Ten significant digits everywhere, except columns reaching 1e5 (a camera clock counting Unix
+    time): those are written exactly, or every frame of a second would read back at one time."""
+    import numpy as np
+    import pandas as pd
+
+    from pipeline.io_utils import write_csv_atomic
+
+    frame = pd.DataFrame({"t_s": 1_765_770_000.0 + 0.03 * np.arange(4), "theta1_deg": [np.pi, np.nan, 1e-3, 2.0],
+                          "status": ["measured", "bridged", "measured", "measured"]})
+    frame.loc[1, "t_s"] = np.nan
+    write_csv_atomic(tmp_path / "a.csv", frame)
+    back = pd.read_csv(tmp_path / "a.csv")
+    assert np.array_equal(back["t_s"].to_numpy(), frame["t_s"].to_numpy(), equal_nan=True)
+    assert "3.141592654," in (tmp_path / "a.csv").read_text()  # small numbers keep the compact form
+    assert back["theta1_deg"].isna().tolist() == [False, True, False, False]
+
+
 def test_code_version_follows_imports():
     """A stage's code hash covers what its module imports, however deep (no hand-kept lists)."""
     names = {p.relative_to(stages._ROOT).as_posix() for p in stages.code_files(("pipeline.fit",))}

@@ -69,7 +69,8 @@ class PlatformMotion:
         return out[0], out[1], out[2]
 
     def retimed(self, offset_s: float, drift_ppm: float) -> "PlatformMotion":
-        """The same log under another camera-to-platform clock mapping (cheap: shares the spline)."""
+        """The same motion under another camera-to-platform clock mapping, t_platform = offset_s + (1 + drift) t
+        (cheap: a log shares its spline; a sinusoid is shifted in time)."""
         return replace(self, clock=np.array([self.clock[0], offset_s, 1.0 + drift_ppm * 1e-6]))
 
     def covers(self, t_start: float, t_end: float) -> bool:

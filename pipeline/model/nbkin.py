@@ -5,7 +5,7 @@ right-hand side). tests/test_model_kinematics.py checks every twin against the n
 functions of geometry.py, so the conventions cannot drift apart.
 
 Motion encoding (built by motion.py): ``clock = [kind, offset_s, rate]`` with kind 0 =
-still, 1 = sinusoid, 2 = piecewise-cubic log; the log is evaluated at
+still, 1 = sinusoid, 2 = piecewise-cubic log; the log (and the sinusoid) is evaluated at
 ``t_platform = offset_s + rate * t_camera``. ``msin = [roll_amp, roll_w, pitch_amp,
 pitch_w]`` (rad, rad/s). ``breaks`` (k,) and ``coefs`` (6, 4, k-1) are a scipy PPoly of
 the channels roll, pitch, yaw (rad), surge, sway, heave (m).
@@ -94,11 +94,13 @@ def pose(t, clock, msin, breaks, coefs, out):
     """
     out[:, :] = 0.0
     kind = int(clock[0])
-    if kind == KIND_SINE:
+    if kind == KIND_SINE:  # on the time clock[1] + clock[2] t (the camera clock itself by default)
+        rate = clock[2]
+        tm = clock[1] + rate * t
         for ch in range(2):
             amp, w = msin[2 * ch], msin[2 * ch + 1]
-            s, c = math.sin(w * t), math.cos(w * t)
-            out[0, ch], out[1, ch], out[2, ch] = amp * s, amp * w * c, -amp * w * w * s
+            s, c = math.sin(w * tm), math.cos(w * tm)
+            out[0, ch], out[1, ch], out[2, ch] = amp * s, amp * w * rate * c, -amp * (w * rate) ** 2 * s
     elif kind == KIND_LOG:
         rate = clock[2]
         tp = clock[1] + rate * t
