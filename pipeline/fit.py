@@ -21,20 +21,19 @@ import numpy as np
 import pandas as pd
 from scipy.optimize import least_squares
 
-from pipeline.errors import DataError, StageError
+from pipeline.errors import StageError
 from pipeline.fit_params import Parameter, apply_values, free_parameters, parameter_table
 from pipeline.fit_residuals import angle_metrics, coloured_covariance, swing_metrics, whiteness
+from pipeline.fit_data import (FitData, covered, excitation, from_window_start, initial_state, offset_prior,
+                                window)
 from pipeline.fit_motion import excitation_motion, renoised
-from pipeline.model import params_from_session, simulate, sinusoidal_motion, still_motion
-from pipeline.model.motion import PlatformMotion
-from pipeline.model.nbkin import KIND_SINE
-from pipeline.platform_log import PlatformLog, check_coverage
+from pipeline.model import params_from_session, simulate
+from pipeline.platform_log import PlatformLog
 from pipeline.session import ANGLES
 from pipeline.progress import progress
 
 log = logging.getLogger(__name__)
 
-STD_FLOOR_DEG = 0.02  # no sample weighs more than 1 / 0.02 deg
 F_SCALE = 2.5  # soft_l1 knee, in weighted (std) units
 FD_REL = 3e-3  # forward-difference step, relative to max(|x|, typical size)
 SIM_TOL = 1e-8  # rtol = atol of the simulations inside the fit
@@ -43,7 +42,6 @@ SIM_TOL = 1e-8  # rtol = atol of the simulations inside the fit
 COARSE_WINDOW_S, COARSE_FTOL, FTOL = 15.0, 1e-4, 1e-6
 N_THREADS = 2
 INPUT_DRAWS, INPUT_SEED = 16, 0  # the log-noise bootstrap (_input_covariance)
-INITIAL_WINDOW_S = 0.5  # the start state is a cubic fitted to this much of the record
 TYPICAL = (("rig.damping.", 0.1), ("antiswing.k_l", 0.1), ("antiswing.pretension_n", 1.0), ("simulation.", 1.0),
            ("fit.time_offset_s", 0.01))
 
@@ -72,15 +70,6 @@ class FitResult:
         }
 
 
-@dataclass(frozen=True)
-class _Data:
-    """The window's samples: t (N,) camera clock, y (N, 4) deg (NaN where unmeasured), w (N, 4) 1/std."""
-
-    t: np.ndarray
-    y: np.ndarray
-    w: np.ndarray
-
-
 class _Problem:
     """Weighted residuals (M,) of the free parameters x (session units), with a parallel Jacobian.
 
@@ -90,7 +79,7 @@ class _Problem:
     with a Gaussian prior N(0, offset_prior_deg^2) as an extra residual row.
     """
 
-    def __init__(self, params, table: list[Parameter], motion, data: _Data, motion_clock, pool,
+    def __init__(self, params, table: list[Parameter], motion, data: FitData, motion_clock, pool,
                  offset_prior_deg: np.ndarray | None = None):
         self.params, self.table, self.motion, self.data, self.pool = params, table, motion, data, pool
         self.clock = motion_clock  # (offset_s, drift_ppm) of a log motion, None otherwise
@@ -182,19 +171,19 @@ def _typical(p: Parameter) -> float:
 def fit_session(session, aligned: pd.DataFrame, platform_log: PlatformLog | None, alignment: dict | None) -> FitResult:
     """Fit the free parameters of session.fit to ``aligned`` (angles.csv columns + roll_deg, pitch_deg)."""
     started = time.perf_counter()
-    data = _window(session, aligned)
-    motion, clock, source, smoothing = _motion(session, platform_log, alignment, data)
+    data = window(session, aligned)
+    motion, clock, source, smoothing = excitation(session, platform_log, alignment, data)
     if clock is not None:
-        data = _covered(data, platform_log, *clock)
+        data = covered(data, platform_log, *clock)
     aligned_offset, t_ref = None if clock is None else clock[0], float(data.t[0])
-    data, motion, clock = _from_window_start(data, motion, clock, t_ref)
+    data, motion, clock = from_window_start(data, motion, clock, t_ref)
     params = params_from_session(session)
-    q0, qd0 = _initial_state(data)
+    q0, qd0 = initial_state(data)
     table = free_parameters(session, parameter_table(params, q0, qd0), clock is not None)
     if not any(p.free for p in table):
         raise StageError(f"{session.toml_path}: key 'fit.free': no free parameter left to fit")
     with ThreadPoolExecutor(N_THREADS) as pool:
-        problem, res, counts = _solve(_Problem(params, table, motion, data, clock, pool, _offset_prior(aligned, data, t_ref)))
+        problem, res, counts = _solve(_Problem(params, table, motion, data, clock, pool, offset_prior(aligned, data, t_ref)))
         std, corr, std_summary = _uncertainty(problem, res, platform_log if clock is not None else None)
     n = len(problem.free)
     fitted = [replace(p, value=float(v)) for p, v in zip(problem.free, res.x)]
@@ -211,38 +200,7 @@ def fit_session(session, aligned: pd.DataFrame, platform_log: PlatformLog | None
     log.info("fit: %d free parameters, cost %.4g, %d simulations, %.2f s", len(fitted), res.cost,
              info["n_simulations"], info["wall_s"])
     return _result(table, dict(zip([p.name for p in fitted], std[:n])), corr[:n, :n],
-                   _Data(data.t + t_ref, data.y, data.w), sim, info)
-
-
-def _from_window_start(data: _Data, motion: PlatformMotion, clock: tuple[float, float] | None, t_ref: float):
-    """The window, its excitation and its clock on time since t_ref (camera clock - t_ref).
-
-    The simulations then integrate from t = 0 whatever the camera clock counts: from Unix time
-    (t ~ 1.8e9 s, whose spacing is 2.4e-7 s) every step's time was rounded, the finite-difference
-    Jacobian took that noise for the parameters' effect, and the damping came out 76 % low (z -5.8);
-    rebased, within 10 % as on the same session's other clocks.
-    """
-    if clock is not None:
-        clock = (clock[0] + (1.0 + clock[1] * 1e-6) * t_ref, clock[1])  # same platform time at each sample
-        motion = motion.retimed(*clock)
-    elif motion.kind == KIND_SINE:
-        motion = motion.retimed(t_ref, 0.0)  # the sinusoid keeps its phase on the camera clock
-    return _Data(data.t - t_ref, data.y, data.w), motion, clock
-
-
-def _offset_prior(aligned: pd.DataFrame, data: _Data, t_ref: float) -> np.ndarray:
-    """Prior std (4,) deg of each angle's measurement offset: the rms over the window of the
-    reconstruction's calibration std (``<angle>_std_calib_deg``, an angles.csv extension);
-    0 (no offset) for an angle without that column or without measurements."""
-    inside = aligned["t_s"].between(t_ref + data.t[0], t_ref + data.t[-1])  # data.t: since t_ref
-    prior = np.zeros(4)
-    for i, a in enumerate(ANGLES):
-        col = f"{a}_std_calib_deg"
-        if col in aligned and np.isfinite(data.y[:, i]).any():
-            v = aligned.loc[inside, col].to_numpy(float)
-            v = v[np.isfinite(v)]
-            prior[i] = float(np.sqrt(np.mean(v ** 2))) if v.size else 0.0
-    return prior
+                   FitData(data.t + t_ref, data.y, data.w), sim, info)
 
 
 def _solve(problem: _Problem):
@@ -268,7 +226,7 @@ def _solve_passes(problem: _Problem, bar):
     counts = {"nfev": 0, "njev": 0, "n_simulations": 0}
     if d.t[-1] - d.t[0] > 2 * COARSE_WINDOW_S:
         short = d.t <= d.t[0] + COARSE_WINDOW_S
-        coarse = _Problem(problem.params, problem.table, problem.motion, _Data(d.t[short], d.y[short], d.w[short]),
+        coarse = _Problem(problem.params, problem.table, problem.motion, FitData(d.t[short], d.y[short], d.w[short]),
                           problem.clock, problem.pool, problem.prior_deg)
         first = least_squares(coarse.residuals, x, jac=_counted(coarse.jacobian, bar), bounds=bounds, method="trf",
                               loss="soft_l1", f_scale=F_SCALE, x_scale=problem.x_scale, ftol=COARSE_FTOL)
@@ -280,61 +238,6 @@ def _solve_passes(problem: _Problem, bar):
     counts = {"nfev": counts["nfev"] + res.nfev, "njev": counts["njev"] + (res.njev or 0),
               "n_simulations": counts["n_simulations"] + problem.n_simulations}
     return problem, res, counts
-
-
-def _window(session, aligned: pd.DataFrame) -> _Data:
-    """Samples inside session.fit.window_s (default: the whole record), sorted by time."""
-    missing = [c for c in ("t_s", *(f"{a}_deg" for a in ANGLES)) if c not in aligned.columns]
-    if missing:
-        raise DataError(f"aligned.csv: missing column(s) {', '.join(missing)}")
-    frame = aligned.sort_values("t_s")
-    t = frame["t_s"].to_numpy(float)
-    lo, hi = session.fit.window_s or (t.min(), t.max())
-    keep = (t >= lo) & (t <= hi)
-    if keep.sum() < 10:
-        raise StageError(f"{session.toml_path}: key 'fit.window_s': fewer than 10 samples in [{lo:g}, {hi:g}] s")
-    if lo < t.min() - 0.5 * session.frame_interval_s or hi > t.max() + 0.5 * session.frame_interval_s:
-        log.warning("%s: key 'fit.window_s' [%g, %g] s reaches beyond the record (%.3f to %.3f s): fitting %.3f to "
-                    "%.3f s", session.toml_path, lo, hi, t.min(), t.max(), t[keep].min(), t[keep].max())
-    y = frame[[f"{a}_deg" for a in ANGLES]].to_numpy(float)[keep]
-    std = np.column_stack([frame[f"{a}_std_deg"].to_numpy(float) if f"{a}_std_deg" in frame else np.full(t.size, np.nan)
-                           for a in ANGLES])[keep]
-    std = np.where(np.isfinite(std), std, np.nanmedian(std) if np.isfinite(std).any() else 0.1)
-    return _Data(t[keep], y, 1.0 / np.maximum(std, STD_FLOOR_DEG))
-
-
-def _motion(session, platform_log, alignment, data: _Data):
-    """(motion, (offset_s, drift_ppm) or None, label, log smoothing summary or None).
-
-    The aligned log (denoised, fit_motion.py), else [simulation.excitation], else still.
-    """
-    if platform_log is not None and alignment and alignment.get("offset_s") is not None:
-        offset, drift = float(alignment["offset_s"]), float(alignment.get("drift_ppm") or 0.0)
-        motion, smoothing = excitation_motion(platform_log, offset, drift, data.t[0], data.t[-1])
-        return motion, (offset, drift), "platform_log", smoothing
-    if platform_log is not None:
-        log.warning("%s: fit without an alignment; the platform log is not used", session.toml_path)
-    if not session.simulation.excitation.is_zero:
-        return sinusoidal_motion(session.simulation.excitation), None, "simulation.excitation", None
-    return still_motion(), None, "still", None
-
-
-def _covered(data: _Data, platform_log: PlatformLog, offset: float, drift: float) -> _Data:
-    c0, c1 = check_coverage(platform_log, data.t[0], data.t[-1], offset, drift)
-    keep = (data.t >= c0) & (data.t <= c1)
-    return _Data(data.t[keep], data.y[keep], data.w[keep])
-
-
-def _initial_state(data: _Data) -> tuple[np.ndarray, np.ndarray]:
-    """Angles (4,) deg and rates (4,) deg/s at data.t[0] from a cubic through the first samples."""
-    q0, qd0 = np.zeros(4), np.zeros(4)
-    head = data.t <= data.t[0] + INITIAL_WINDOW_S
-    for i in range(4):
-        ok = head & np.isfinite(data.y[:, i])
-        if ok.sum() >= 6:
-            c = np.polyfit(data.t[ok] - data.t[0], data.y[ok, i], 3)
-            q0[i], qd0[i] = c[3], c[2]
-    return q0, qd0
 
 
 def _uncertainty(problem: _Problem, res, platform_log: PlatformLog | None) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -389,7 +292,7 @@ def _input_covariance(problem: _Problem, res, platform_log: PlatformLog) -> np.n
     return np.atleast_2d(np.cov(np.array(shifts), rowvar=False))
 
 
-def _result(table, std, corr, data: _Data, sim: np.ndarray, info: dict) -> FitResult:
+def _result(table, std, corr, data: FitData, sim: np.ndarray, info: dict) -> FitResult:
     """Metrics, swing numbers and whiteness per measured angle, and the two output tables."""
     metrics, swing, white = {}, {}, {}
     for i, a in enumerate(ANGLES):
