@@ -22,7 +22,7 @@ from pipeline.model.geometry import rig_points
 from pipeline.platform_log import PlatformLog
 from pipeline.reconstruct_inputs import (PlatformPose, Timeline, build_timeline, clock_std, measurement_rows,
                                          pixel_noise_guess, usable_alignment)
-from pipeline.reconstruct_std import board_corners, parameter_cov, unstated_uncertainty
+from pipeline.reconstruct_std import board_corners, camera_gains, parameter_cov, unstated_uncertainty
 from pipeline.reconstruct_std import calibration_std as calibration_std_of
 from pipeline.reconstruct_std import timing_std
 from pipeline.session import ANGLES, Session
@@ -129,23 +129,34 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
     log.info("reconstruct: %d marker measurements used, %d gated as outliers, %d restarts; sigma_px %s",
              run.n_used, run.n_gated, run.n_reinit, ", ".join(f"{k} {v:.3f}" for k, v in info["sigma_px"].items()))
     e = timeline.grid_event
-    cam_roles = [np.unique(rows.loc[rows["cam"] == c, "role"].to_numpy()) for c in range(len(cameras))]
-    cam_roles = [r[r < 2] for r in cam_roles]  # hook, payload: the pivot does not carry the angles
-    std_timing = np.zeros((len(e), layout.n_angles))
-    if pose:
-        A_rate = pose.suspension_rate(A_S, timeline.grid_t)
-        std_timing = timing_std(h, xs[e], A_nom[e], A_rate, cam_roles, setup.sigma_px,
-                                clock_std(alignment, timeline.grid_t))
-        log.info("reconstruct: clock alignment std (rms, deg) %s",
-                 np.round(np.degrees(np.sqrt(np.mean(std_timing**2, 0))), 4))
-    std_calib = np.zeros((len(e), layout.n_angles))
+    covs = None
     if calibration_std:
         boards = [board_corners(session, c) for c in cameras]
         covs = [parameter_cov(calibrations[c], b) for c, b in zip(cameras, boards)]
         _warn_unstated(calibrations, boards)
-        std_calib = calibration_std_of(h, xs[e], A_nom[e], cam_roles, setup.sigma_px, covs)
-        log.info("reconstruct: calibration std (rms, deg) %s", np.round(np.degrees(np.sqrt(np.mean(std_calib**2, 0))), 4))
+    std_calib, std_timing = _systematic_std(h, xs[e], A_nom[e], rows, len(cameras), setup.sigma_px, covs, pose, A_S,
+                                            timeline.grid_t, alignment)
     return _results(timeline, xs, Ps, (std_calib, std_timing), A_nom, layout, session, has_payload, pose, info)
+
+
+def _systematic_std(h: MarkerProjector, x, A, rows: pd.DataFrame, n_cameras: int, sigma_px, covs, pose, A_S, t,
+                    alignment) -> tuple[np.ndarray, np.ndarray]:
+    """The calibration's and the clock alignment's shares of the std, each (N, n_angles) rad (zero when
+    not asked for (covs None) or without a platform log), from one set of per-camera gains."""
+    zero = np.zeros((len(x), h.layout.n_angles))
+    if covs is None and not pose:
+        return zero, zero
+    cam_roles = [np.unique(rows.loc[rows["cam"] == c, "role"].to_numpy()) for c in range(n_cameras)]
+    cam_roles = [r[r < 2] for r in cam_roles]  # hook, payload: the pivot does not carry the angles
+    gains = camera_gains(h, x, A, cam_roles, sigma_px)
+    std_calib, std_timing = zero, zero
+    if covs is not None:
+        std_calib = calibration_std_of(h, x, A, cam_roles, gains, covs)
+        log.info("reconstruct: calibration std (rms, deg) %s", np.round(np.degrees(np.sqrt(np.mean(std_calib**2, 0))), 4))
+    if pose:
+        std_timing = timing_std(h, x, A, pose.suspension_rate(A_S, t), cam_roles, gains, clock_std(alignment, t))
+        log.info("reconstruct: clock alignment std (rms, deg) %s", np.round(np.degrees(np.sqrt(np.mean(std_timing**2, 0))), 4))
+    return std_calib, std_timing
 
 
 LAG_PASSES = 3  # filter passes at most to measure and take out the picture lags

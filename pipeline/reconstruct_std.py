@@ -153,8 +153,8 @@ def board_corners(session: Session, camera: str) -> np.ndarray | None:
     return world_board_points(session.board, cam.board_origin_m, cam.board_x_axis, cam.board_y_axis)
 
 
-def _camera_gains(h: MarkerProjector, x: np.ndarray, A: np.ndarray, cam_roles: list[np.ndarray],
-                  sigma_px: np.ndarray) -> list[tuple[int, np.ndarray]]:
+def camera_gains(h: MarkerProjector, x: np.ndarray, A: np.ndarray, cam_roles: list[np.ndarray],
+                 sigma_px: np.ndarray) -> list[tuple[int, np.ndarray]]:
     """Per camera c with roles: (c, G_c (N, a, m_c)), the least-squares gain of its pixels on the angles.
 
     G_c = (H' W H + L)^-1 H_c' W_c over all cameras' H (see the module docstring): a systematic
@@ -180,16 +180,16 @@ def _camera_gains(h: MarkerProjector, x: np.ndarray, A: np.ndarray, cam_roles: l
 
 
 def calibration_std(h: MarkerProjector, x: np.ndarray, A: np.ndarray, cam_roles: list[np.ndarray],
-                    sigma_px: np.ndarray, param_covs: list[np.ndarray]) -> np.ndarray:
+                    gains: list[tuple[int, np.ndarray]], param_covs: list[np.ndarray]) -> np.ndarray:
     """Per-frame std (N, a) rad of the angles from the cameras' calibration errors.
 
     x (N, n) smoothed states, A (N, 3) nominal suspension points; cam_roles[c] (k_c,) the
-    roles camera c measures; sigma_px (n_cam,) the filter's pixel noise; param_covs[c] (15, 15).
+    roles camera c measures; gains: :func:`camera_gains` of the same frames; param_covs[c] (15, 15).
     Cameras err independently: Cov(q) = sum_c G_c C_c G_c'.
     """
     N = len(x)
     cov = np.zeros((N, h.layout.n_angles, h.layout.n_angles))
-    for c, G in _camera_gains(h, x, A, cam_roles, sigma_px):
+    for c, G in gains:
         roles = cam_roles[c]
         R, t = h.poses[c]
         P = h.points(x, A)[:, roles, :].reshape(-1, 3)
@@ -202,16 +202,17 @@ def calibration_std(h: MarkerProjector, x: np.ndarray, A: np.ndarray, cam_roles:
 
 
 def timing_std(h: MarkerProjector, x: np.ndarray, A: np.ndarray, A_rate: np.ndarray, cam_roles: list[np.ndarray],
-               sigma_px: np.ndarray, clock_std_s: np.ndarray) -> np.ndarray:
+               gains: list[tuple[int, np.ndarray]], clock_std_s: np.ndarray) -> np.ndarray:
     """Per-frame std (N, a) rad of the angles from the camera-to-platform clock's uncertainty.
 
     A clock error dt puts the log's suspension point A at A + A_rate dt: every camera's hook and
     payload pixels are then predicted off by dz_c = dz_c/dA A_rate dt, the same dt for all, so
-    dq = sum_c G_c dz_c, std = |dq / dt| clock_std_s. A (N, 3), A_rate (N, 3) m/s; clock_std_s (N,).
+    dq = sum_c G_c dz_c, std = |dq / dt| clock_std_s. A (N, 3), A_rate (N, 3) m/s; clock_std_s (N,);
+    gains: :func:`camera_gains` of the same frames.
     """
     step = FD_STEP_M / np.maximum(np.linalg.norm(A_rate, axis=1, keepdims=True), 1e-12)  # s, per frame
     dq_dt = np.zeros((len(x), h.layout.n_angles))
-    for c, G in _camera_gains(h, x, A, cam_roles, sigma_px):
+    for c, G in gains:
         dz = (h(x, A + A_rate * step, c, cam_roles[c]) - h(x, A, c, cam_roles[c])) / step  # (N, m_c) px/s
         dq_dt += np.einsum("nam,nm->na", G, dz)
     return np.abs(dq_dt) * clock_std_s[:, None]
