@@ -275,7 +275,8 @@ def _warn_unstated(calibrations: dict[str, CameraCalibration], boards: list) -> 
     for (camera, cal), board in zip(calibrations.items(), boards):
         unknown = unstated_uncertainty(cal, board)
         if unknown:  # keyed by the calibration itself: the error budget's twins reconstruct with it again
-            key = ("unstated", camera, cal.rms_px, *np.round(np.r_[cal.rvec, cal.tvec], 9), *unknown)
+            # (rms_px as text: an unknown RMS is NaN, which equals nothing, so it had warned every time)
+            key = ("unstated", camera, str(cal.rms_px), *np.round(np.r_[cal.rvec, cal.tvec], 9), *unknown)
             warn_once(log, key, "camera '%s': its calibration states no uncertainty of its %s: the angles' std "
                       "leaves that error out", camera, " nor of its ".join(unknown))
 

@@ -286,6 +286,13 @@ def test_a_calibration_file_without_uncertainty_adds_none_and_says_so(tmp_path, 
     assert "camera 'cam0': its calibration states no uncertainty of its intrinsics" in caplog.text
     stated = reconstruct(session, tracks, {"cam0": with_stated_uncertainty(plain)})
     assert (stated.angles[calib_std].median() > 0.01).all()
+    # an unknown RMS (NaN: the file has no rms_px) warns once, however often the calibration is used
+    unknown = dataclasses.replace(plain, rms_px=float("nan"), tvec=np.asarray(plain.tvec) + 1e-3)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        for _ in range(2):
+            reconstruct(session, tracks, {"cam0": unknown})
+    assert caplog.text.count("states no uncertainty") == 1
 
 
 def test_a_longer_lens_model_gets_the_same_calibration_std(tmp_path):
