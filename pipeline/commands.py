@@ -56,9 +56,9 @@ def run_session(session_path: Path, out: Path | None = None, from_stage: str | N
     from pipeline.stages import run_stages
 
     session = load_session(session_path)
-    chosen = out
+    default = out is None
     out = results_dir(session, out)
-    _writable(out, chosen is None)
+    _writable(out, default)
     write_json_atomic(out / ".stages" / "session.json", {"session": str(session.path.resolve())})
     counter = _WarningCounter()
     file_handler = logging.FileHandler(out / "pipeline.log", encoding="utf-8")

@@ -69,7 +69,7 @@ def estimate_error_budget(session: Session, results_dir: Path, *, twin_duration_
                                                for c, cal in twin.calibrations.items()}))
               for _ in range(calibration_draws)]
     cal_mc = {a: calibration_rms([e[a] for e in cal_ms], e_noise[a]) for a in e0}
-    cal_record = record_std_rms(res.angles, "calib")
+    cal_record, clock_record = record_std_rms(res.angles, "calib"), record_std_rms(res.angles, "timing")
     sources = {
         "pixel_noise": excess(e_noise, e0),
         "calibration": {a: cal_record.get(a, cal_mc[a]) for a in e0},
@@ -78,7 +78,7 @@ def estimate_error_budget(session: Session, results_dir: Path, *, twin_duration_
         "timing_jitter": excess(run(session, noisy(jitter=True)), e_noise),
         "dropped_frames": excess(run(session, noisy(drops=True)), e_noise),
         # the twin is aligned exactly; the estimated clock relation's own error, propagated per frame
-        "clock_alignment": {a: record_std_rms(res.angles, "timing").get(a, 0.0) for a in e0},
+        "clock_alignment": {a: clock_record.get(a, 0.0) for a in e0},
     }
     total = {a: float(np.sqrt(e_full[a] ** 2 + sources["calibration"][a] ** 2 + sources["clock_alignment"][a] ** 2))
              for a in e0}
