@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from calibration.corners import refine_saddle
+from pipeline.log_once import warn_once
 from pipeline.session import Board
 
 log = logging.getLogger(__name__)
@@ -108,24 +109,32 @@ def detect_chessboard(gray: np.ndarray, board: Board) -> np.ndarray | None:
     return refine_saddle(gray, ordered, *board.inner_corners)
 
 
-def charuco_board(board: Board) -> cv2.aruco.CharucoBoard:
-    """OpenCV's ChArUco board with (cols + 1) x (rows + 1) squares."""
+def charuco_board(board: Board, legacy: bool = False) -> cv2.aruco.CharucoBoard:
+    """OpenCV's ChArUco board with (cols + 1) x (rows + 1) squares; ``legacy``: the layout of OpenCV < 4.6."""
     cols, rows = board.inner_corners
     dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, board.dictionary))
-    return cv2.aruco.CharucoBoard((cols + 1, rows + 1), board.square_m, board.marker_m, dictionary)
+    out = cv2.aruco.CharucoBoard((cols + 1, rows + 1), board.square_m, board.marker_m, dictionary)
+    out.setLegacyPattern(legacy)
+    return out
 
 
 def detect_charuco(gray: np.ndarray, board: Board) -> tuple[np.ndarray, np.ndarray] | None:
     """ChArUco corners (M, 2) px and their flat indices (M,), or None when fewer than 6.
 
     The flat index is OpenCV's ChArUco corner id (row-major over the inner corners), so the
-    ordering is the board's own; a partly hidden board still gives usable corners.
+    ordering is the board's own; a partly hidden board still gives usable corners. Boards
+    printed with OpenCV < 4.6 have another layout when the square rows are even (the first
+    square white, not black): their markers sit on other squares, so the current layout
+    finds none. That layout is tried next, with the same corner ids and positions.
     """
-    detector = cv2.aruco.CharucoDetector(charuco_board(board))
-    ch_corners, ch_ids, _, _ = detector.detectBoard(gray)
-    if ch_ids is None or len(ch_ids) < 6:
-        return None
-    return ch_corners.reshape(-1, 2).astype(float), ch_ids.ravel().astype(int)
+    for legacy in (False, True):
+        ch_corners, ch_ids, _, _ = cv2.aruco.CharucoDetector(charuco_board(board, legacy)).detectBoard(gray)
+        if ch_ids is not None and len(ch_ids) >= 6:
+            if legacy:
+                warn_once(log, ("charuco-legacy", board), "ChArUco board found in OpenCV's legacy layout "
+                          "(boards printed with OpenCV < 4.6); corner ids are the same", level=logging.INFO)
+            return ch_corners.reshape(-1, 2).astype(float), ch_ids.ravel().astype(int)
+    return None
 
 
 def detect_board(image: np.ndarray, board: Board) -> tuple[np.ndarray, np.ndarray] | None:

@@ -8,8 +8,8 @@ import logging
 _SEEN: set = set()
 
 
-def warn_once(logger: logging.Logger, key: tuple, message: str, *args) -> None:
-    """logger.warning(message, *args) the first time ``key`` is seen in this process."""
+def warn_once(logger: logging.Logger, key: tuple, message: str, *args, level: int = logging.WARNING) -> None:
+    """logger.log(level, message, *args) the first time ``key`` is seen in this process."""
     if key not in _SEEN:
         _SEEN.add(key)
-        logger.warning(message, *args)
+        logger.log(level, message, *args)

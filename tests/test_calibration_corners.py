@@ -84,12 +84,15 @@ def test_failed_fit_keeps_the_input_corner():
     np.testing.assert_array_equal(out, corners)
 
 
-def _charuco_views(rng):
-    """Views of a 7 x 5 inner-corner ChArUco board: images and the true corners (35, 2) by id."""
+def _charuco_views(rng, legacy=False):
+    """Views of a 7 x 5 inner-corner ChArUco board: images and the true corners (35, 2) by id.
+
+    ``legacy``: the board as OpenCV < 4.6 printed it (6 square rows, so the layouts differ).
+    """
     cols, rows = CHARUCO.inner_corners
     px = 60
-    texture = charuco_board(CHARUCO).generateImage(((cols + 1) * px, (rows + 1) * px), marginSize=0)
-    obj = np.asarray(charuco_board(CHARUCO).getChessboardCorners(), float)
+    texture = charuco_board(CHARUCO, legacy).generateImage(((cols + 1) * px, (rows + 1) * px), marginSize=0)
+    obj = np.asarray(charuco_board(CHARUCO, legacy).getChessboardCorners(), float)
     views = []
     for k in range(7):
         rvec = np.array([0.35 * np.cos(k), 0.35 * np.sin(k), 0.2 * (k % 3 - 1)])
@@ -98,8 +101,11 @@ def _charuco_views(rng):
     return views
 
 
-def test_charuco_corners_and_ids_match_truth():
-    img, truth = _charuco_views(np.random.default_rng(2))[0]
+@pytest.mark.parametrize("legacy", [False, True])
+def test_charuco_corners_and_ids_match_truth(legacy):
+    img, truth = _charuco_views(np.random.default_rng(2), legacy)[0]
+    if legacy:  # the current layout alone finds no board in it: the fallback is what finds it
+        assert cv2.aruco.CharucoDetector(charuco_board(CHARUCO)).detectBoard(img)[1] is None
     uv, ids = detect_board(img, CHARUCO)
     assert len(ids) == 35 and len(set(ids.tolist())) == 35
     assert np.abs(uv - truth[ids]).max() < 0.5
