@@ -32,6 +32,7 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
 import align_fit_synth as synth  # noqa: E402
 from pipeline import fit as fitmod  # noqa: E402
+from pipeline.fit_data import initial_state, window  # noqa: E402
 from pipeline.model import log_motion, params_from_session, simulate, sinusoidal_motion  # noqa: E402
 from pipeline.platform_log import read_platform_log  # noqa: E402
 from pipeline.model.reference import simulate_reference  # noqa: E402
@@ -76,8 +77,8 @@ def main() -> None:
     n_free = sum(p["free"] for p in result["parameters"].values())
     sims = result["n_simulations"]
 
-    data = fitmod._window(guess_s, aligned)
-    q0, qd0 = fitmod._initial_state(data)
+    data = window(guess_s, aligned)
+    q0, qd0 = initial_state(data)
     table = fitmod.free_parameters(guess_s, fitmod.parameter_table(params_from_session(guess_s), q0, qd0), False)
     pool = ThreadPoolExecutor(1)  # unused: the baseline lets least_squares difference serially
     base = _BaselineProblem(params_from_session(guess_s), table, motion, data, None, pool)
