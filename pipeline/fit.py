@@ -23,7 +23,7 @@ from scipy.optimize import least_squares
 
 from pipeline.errors import StageError
 from pipeline.fit_params import Parameter, apply_values, free_parameters, parameter_table
-from pipeline.fit_residuals import angle_metrics, coloured_covariance, swing_metrics, whiteness
+from pipeline.fit_residuals import angle_metrics, coloured_covariance, minima_spread, swing_metrics, whiteness
 from pipeline.fit_data import (FitData, covered, excitation, from_window_start, initial_state, offset_prior,
                                 window)
 from pipeline.fit_motion import excitation_motion, renoised
@@ -42,6 +42,9 @@ SIM_TOL = 1e-8  # rtol = atol of the simulations inside the fit
 COARSE_WINDOW_S, COARSE_FTOL, FTOL = 15.0, 1e-4, 1e-6
 N_THREADS = 2
 INPUT_DRAWS, INPUT_SEED = 16, 0  # the log-noise bootstrap (_input_covariance)
+RESTART_STD = 2.0  # restarts from the solution +- this many std along its least-determined direction
+SAME_BASIN_STD = 0.5  # a restart that ends closer than this (in std, every parameter) found the same minimum
+SIGNIFICANT_COST = 2.0  # a restart's minimum replaces the first one when its cost is lower by this many c2
 TYPICAL = (("rig.damping.", 0.1), ("antiswing.k_l", 0.1), ("antiswing.pretension_n", 1.0), ("simulation.", 1.0),
            ("fit.time_offset_s", 0.01))
 
@@ -184,7 +187,8 @@ def fit_session(session, aligned: pd.DataFrame, platform_log: PlatformLog | None
         raise StageError(f"{session.toml_path}: key 'fit.free': no free parameter left to fit")
     with ThreadPoolExecutor(N_THREADS) as pool:
         problem, res, counts = _solve(_Problem(params, table, motion, data, clock, pool, offset_prior(aligned, data, t_ref)))
-        std, corr, std_summary = _uncertainty(problem, res, platform_log if clock is not None else None)
+        log_noise = platform_log if clock is not None else None
+        res, std, corr, std_summary = _other_basins(problem, res, log_noise, counts)
     n = len(problem.free)
     fitted = [replace(p, value=float(v)) for p, v in zip(problem.free, res.x)]
     table = [next((f for f in fitted if f.name == p.name), p) for p in table]
@@ -238,6 +242,62 @@ def _solve_passes(problem: _Problem, bar):
     counts = {"nfev": counts["nfev"] + res.nfev, "njev": counts["njev"] + (res.njev or 0),
               "n_simulations": counts["n_simulations"] + problem.n_simulations}
     return problem, res, counts
+
+
+def _restart(problem: _Problem, x0: np.ndarray, counts: dict, ftol: float):
+    """One full-window solve from x0 (clipped into the bounds); its evaluations added to counts."""
+    lower, upper = problem.bounds
+    before = problem.n_simulations
+    res = least_squares(problem.residuals, np.clip(x0, lower, upper), jac=problem.jacobian, bounds=(lower, upper),
+                        method="trf", loss="soft_l1", f_scale=F_SCALE, x_scale=problem.x_scale, ftol=ftol)
+    counts["nfev"] += res.nfev
+    counts["njev"] += res.njev or 0
+    counts["n_simulations"] += problem.n_simulations - before
+    return res
+
+
+def _other_basins(problem: _Problem, res, platform_log: PlatformLog | None, counts: dict):
+    """Look for other minima; keep the lowest cost and widen the std by the minima's spread.
+
+    A long, weakly damped record can leave the damping in a flat valley with more than one
+    minimum (the sea5 sample: two, 0.76 apart in a cost of 1011, 2.5 std apart in ψ1's
+    damping), and which one the solver reaches is decided by tiny input differences. So the
+    solver restarts from the solution +- RESTART_STD std along the covariance's longest axis
+    (in x_scale units). c2, the mean squared std_ratio_to_white, turns a cost difference of
+    coloured residuals into a log-likelihood one. The first minimum, the one the descent from
+    the session's values reaches, stays the answer unless a restart's cost is lower by more
+    than SIGNIFICANT_COST * c2 (a likelihood ratio of e^2): minima the data cannot tell apart
+    are decided by the engineer's nominal values, as a prior would. On the sea5 seeds, whose
+    sessions start at the truth, the lowest cost moved theta1's damping from z 2.2 to 3.5 and
+    k_l's z rms from 0.75 to 1.44 (docs/fit.md). The distinct other minima widen the
+    covariance by their spread (fit_residuals.minima_spread). Returns the result, std (n,),
+    correlation (n, n) and the std summary, with the restarts under "minima".
+    """
+    std, corr, summary = _uncertainty(problem, res, platform_log)
+    scaled = corr * np.outer(std / problem.x_scale, std / problem.x_scale)
+    eigval, eigvec = np.linalg.eigh(scaled)
+    axis = problem.x_scale * eigvec[:, -1] * np.sqrt(max(eigval[-1], 0.0)) * RESTART_STD
+    # the restarts stop early (COARSE_FTOL): only a clearly better one is used as a value, polished first
+    found = [res] + [_restart(problem, res.x + sign * axis, counts, COARSE_FTOL) for sign in (1.0, -1.0)]
+    c2 = float(np.mean(np.square(summary["std_ratio_to_white"])))
+    best = int(np.argmin([r.cost for r in found]))
+    if res.cost - found[best].cost > SIGNIFICANT_COST * c2:
+        log.info("fit: a restart found a clearly lower cost (%.6g, was %.6g)", found[best].cost, res.cost)
+        res = found[best] = _restart(problem, found[best].x, counts, FTOL)
+        std, corr, summary = _uncertainty(problem, res, platform_log)
+    minima = [res]
+    for other in sorted(found, key=lambda r: r.cost):
+        if all(np.any(np.abs(other.x - m.x) > SAME_BASIN_STD * std) for m in minima):
+            minima.append(other)
+    spread, weights = minima_spread(np.array([m.x - res.x for m in minima]),
+                                    np.array([m.cost - res.cost for m in minima]), c2)
+    cov = corr * np.outer(std, std) + spread
+    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = np.nan_to_num(cov / np.outer(std, std))
+    summary["minima"] = {"restarts": len(found) - 1, "costs": [float(m.cost) for m in minima],
+                         "weights": weights.tolist()}
+    return res, std, corr, summary
 
 
 def _uncertainty(problem: _Problem, res, platform_log: PlatformLog | None) -> tuple[np.ndarray, np.ndarray, dict]:

@@ -95,3 +95,17 @@ def _bandwidth(r: np.ndarray) -> int:
         if float(r[:-k] @ r[k:]) / denom <= band:
             return min(BANDWIDTH_FACTOR * (k - 1), cap)
     return cap
+
+
+def minima_spread(offsets: np.ndarray, cost_excess: np.ndarray, c2: float) -> tuple[np.ndarray, np.ndarray]:
+    """The covariance (n, n) that other local minima add about the reported one, and their weights (k,).
+
+    offsets (k, n): each minimum's parameters minus the reported one's, the first row that
+    minimum itself (zeros); cost_excess (k,): each least-squares cost (0.5 sum r^2) minus the
+    reported one's (negative for a lower minimum the fit did not report). The minima are a mixture weighted by exp(-dcost / c2):
+    with coloured residuals a cost difference overstates the log-likelihood one by the
+    squared ratio of the coloured to the white std, c2. Their weighted second moment about
+    the reported minimum is the spread (each minimum's own curvature taken as the reported one's).
+    """
+    weights = np.exp(-np.asarray(cost_excess, float) / c2)
+    return (offsets.T * weights) @ offsets / weights.sum(), weights

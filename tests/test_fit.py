@@ -164,3 +164,28 @@ def test_a_window_beyond_the_record_fits_what_there_is_and_says_so(tmp_path, cap
         result = fit_session(guess_s, aligned, None, None)
     assert "key 'fit.window_s' [1, 15] s reaches beyond the record (0.000 to 2.970 s)" in caplog.text
     assert result.info["window_s"] == pytest.approx([1.02, 2.97], abs=0.011)
+
+
+def test_restarts_keep_the_lowest_cost_and_report_the_minima(tmp_path, monkeypatch):
+    """A first solve stopped far from the minimum (two iterations): the restarts must go on to it."""
+    import pipeline.fit as fit
+
+    stopped = {}
+
+    def two_iterations(problem, bar):
+        res = fit.least_squares(problem.residuals, problem.x0, jac=problem.jacobian, bounds=problem.bounds,
+                                method="trf", loss="soft_l1", f_scale=fit.F_SCALE, x_scale=problem.x_scale,
+                                max_nfev=2)
+        stopped["cost"] = res.cost
+        return problem, res, {"nfev": res.nfev, "njev": res.njev or 0, "n_simulations": problem.n_simulations}
+
+    monkeypatch.setattr(fit, "_solve_passes", two_iterations)
+    truth_s, guess_s = _sessions(tmp_path, '["damping", "k_l", "initial_state"]')
+    t = np.arange(0.0, 15.0, synth.FRAME_S)
+    aligned = synth.measured_angles(params_from_session(truth_s), sinusoidal_motion(truth_s.simulation.excitation),
+                                    [10] * 4, [0] * 4, t)
+    out = fit_session(guess_s, aligned, None, None).to_json()
+    minima = out["std_detail"]["minima"]
+    assert minima["restarts"] == 2 and out["cost"] == min(minima["costs"]) < 0.5 * stopped["cost"]
+    assert out["parameters"]["antiswing.k_l"]["value"] == pytest.approx(0.5, rel=0.05)
+    assert minima["weights"][0] == 1.0 and len(minima["weights"]) == len(minima["costs"])

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.fit_residuals import angle_metrics, swing_metrics, whiteness
+from pipeline.fit_residuals import angle_metrics, minima_spread, swing_metrics, whiteness
 
 
 def test_angle_metrics_follow_the_contract():
@@ -54,3 +54,18 @@ def test_coloured_covariance_widens_for_coloured_residuals():
     assert np.mean(white) > 3.0
     cov, info = coloured_covariance(np.ones((n, 1)), rng.normal(size=n), np.zeros(n, int), n - 1)
     assert info["std_ratio_to_white"][0] == pytest.approx(1.0, abs=0.15)  # white: unchanged
+
+
+def test_minima_spread_weighs_other_minima_by_their_cost():
+    offsets = np.array([[0.0, 0.0], [0.2, -0.1]])
+    # equally good minima: half the squared offset each way
+    spread, weights = minima_spread(offsets, np.array([0.0, 0.0]), c2=4.0)
+    np.testing.assert_allclose(spread, np.outer([0.2, -0.1], [0.2, -0.1]) / 2)
+    np.testing.assert_allclose(weights, [1.0, 1.0])
+    # worse by dcost = c2: weight e^-1; far worse: no spread
+    spread, weights = minima_spread(offsets, np.array([0.0, 4.0]), c2=4.0)
+    np.testing.assert_allclose(spread[0, 0], 0.04 * np.exp(-1) / (1 + np.exp(-1)))
+    spread, _ = minima_spread(offsets, np.array([0.0, 400.0]), c2=4.0)
+    assert np.abs(spread).max() < 1e-40
+    # one minimum only: nothing added
+    assert not minima_spread(offsets[:1], np.array([0.0]), 4.0)[0].any()
