@@ -101,3 +101,13 @@ def test_damping_caution_for_inter_frame_video_only(report, tmp_path):
         writer.release()
         video = dataclasses.replace(session, cameras=(dataclasses.replace(session.cameras[0], source=path),))
         assert ("inter-frame video compression" in fit_section(video, res)[2]) is cautioned, fourcc
+
+
+def test_other_local_minima_are_mentioned_only_when_found(report, tmp_path):
+    results, text = report
+    session = load_session(write_session(tmp_path / "s"))
+    res = load_results(results, session)
+    assert "other local minim" not in fit_section(session, res)[2]
+    res.fit["std_detail"] = {"minima": {"restarts": 2, "costs": [1010.87, 1007.55], "weights": [1.0, 1.87]}}
+    body = fit_section(session, res)[2]
+    assert "1 other local minimum(s) (cost -3.32 against the reported one)" in body

@@ -190,8 +190,19 @@ def fit_section(session: Session, res: Results):
     if offsets:
         body += table(["angle", "measurement offset (°)", "std (1σ)", "prior std (calibration)"], offsets)
     body += ('<p class="note">fit % = 100 · (1 − ‖y − ŷ‖ / ‖y − mean y‖), ŷ the simulation plus the measurement '
-             f'offset (the calibration\'s constant error per angle). Std: {res.fit.get("std_method", "–")}.</p>')
+             f'offset (the calibration\'s constant error per angle). Std: {res.fit.get("std_method", "–")}.'
+             f'{_minima_note(res.fit)}</p>')
     return "fit", "Fitted parameters and metrics", body + _codec_caution(session)
+
+
+def _minima_note(fit: dict) -> str:
+    """A sentence on the other local minima the fit's restarts found, '' when there were none."""
+    costs = ((fit.get("std_detail") or {}).get("minima") or {}).get("costs") or []
+    if len(costs) < 2:
+        return ""
+    others = ", ".join(f"{c - costs[0]:+.3g}" for c in costs[1:])
+    return (f" The restarts found {len(costs) - 1} other local minimum(s) (cost {others} against the reported "
+            "one); the std includes their spread (docs/fit.md).")
 
 
 def _codec_caution(session: Session) -> str:
