@@ -155,13 +155,20 @@ def _masked_stats(P: np.ndarray, mP: np.ndarray, T: np.ndarray, mT: np.ndarray):
     signal on the camera grid and its mask, n <= m. Returns count, cov, var_P, var_T, each
     (m - n + 1,). Means are removed first so the FFT sums keep their precision.
     """
-    P = np.where(mP > 0, P - P[mP > 0].mean(), 0.0)
-    T = np.where(mT > 0, T - T[mT > 0].mean(), 0.0)
+    P = np.where(mP > 0, P - _masked_mean(P, mP), 0.0)
+    T = np.where(mT > 0, T - _masked_mean(T, mT), 0.0)
     corr = lambda a, b: correlate(a, b, mode="valid", method="fft")  # noqa: E731
     count = np.maximum(np.rint(corr(mP, mT)), 1.0)
     sP, sT = corr(P, mT) / count, corr(mP, T) / count
     cov = corr(P, T) / count - sP * sT
     return count, cov, corr(P * P, mT) / count - sP**2, corr(mP, T * T) / count - sT**2
+
+
+def _masked_mean(x: np.ndarray, mask: np.ndarray) -> float:
+    """Mean of x where mask > 0; 0 where nothing is kept (a log wholly outside the search: the
+    coverage check then says so, without numpy's empty-mean warning first)."""
+    keep = mask > 0
+    return float(x[keep].mean()) if keep.any() else 0.0
 
 
 def _coarse_offset(tracks: list[_Track], platform_log: PlatformLog, centre_s: float, search_s: float,

@@ -112,3 +112,13 @@ def test_no_platform_marker_tracked_is_a_stage_error(tmp_path):
     session, tracks, plog = _setup(tmp_path)
     with pytest.raises(StageError, match="manual"):
         estimate_alignment(session, tracks[tracks["marker"] == "hook"], {"cam0": synth.camera()}, plog)
+
+
+def test_log_outside_the_whole_search_fails_cleanly(tmp_path):
+    """No sample of the log inside centre +- search: the coverage error, and no numpy warning on the way."""
+    import warnings
+    session, tracks, plog = _setup(tmp_path, log_span=(500.0, 530.0))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        with pytest.raises(DataError, match=r"platform\.csv.*does not cover camera time"):
+            estimate_alignment(session, tracks, {"cam0": synth.camera()}, plog)
