@@ -55,3 +55,24 @@ def test_corner_zero_has_a_black_diagonal_square_and_the_face_looks_at_the_camer
     corners = corners.reshape(-1, 2)
     np.testing.assert_allclose(corners[0], cal.project(np.array([[0.9, -0.5, 1.8]]))[0], atol=1e-6)
     assert corners[1, 0] > corners[0, 0] and corners[9, 1] > corners[0, 1]
+
+
+def test_a_far_tilted_board_renders_without_a_corner_error_field():
+    """Edge-coverage quantisation must not leave a smooth error field over a small board (it tilts the pose).
+
+    Sweep 3's s8 camera: a face-on board 86 px wide, its edges nearly along the pixel rows,
+    the worst case (at 4 x 4 samples per edge pixel: 0.09 px rms, a 0.04 px field).
+    """
+    from calibration.boards import detect_board
+    cal = look_at_calibration("c", (640, 480), (560.0, 560.0), (322.4, 238.1), (-0.12, 0.06, 0.0004, -0.0003, 0.0),
+                              (1.25, -5.6, 2.0), (1.2, 0.0, 2.0))
+    clean = Imaging(read_noise_dn=0.0, shot_noise_dn=0.0, vignetting=0.0)
+    view = CameraView.build(cal, clean, 5)
+    board = Board(inner_corners=(9, 6), square_m=0.1)
+    rvec, tvec = world_board_pose(view, [0.7, -0.4, 1.7], np.array([1.0, 0, 0]), np.array([0, 0, -1.0]))
+    uv, ids = detect_board(render_board(view, board, rvec, tvec, clean, np.random.default_rng(0)), board)
+    truth, _ = cv2.projectPoints(board_points(board)[ids], rvec, tvec, cal.K, cal.dist)
+    err = uv - truth.reshape(-1, 2)
+    design = np.c_[np.ones(len(uv)), uv - uv.mean(0)]
+    field = design[:, 1:] @ np.linalg.lstsq(design, err, rcond=None)[0][1:]  # the affine part over the board
+    assert np.sqrt(np.mean(err**2)) < 0.04 and np.sqrt(np.mean(field**2)) < 0.015

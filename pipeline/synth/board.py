@@ -55,12 +55,16 @@ def _board_coords(view: CameraView, R: np.ndarray, t: np.ndarray, u: np.ndarray,
 
 
 def render_board(view: CameraView, board: Board, rvec: np.ndarray, tvec: np.ndarray, imaging: Imaging,
-                 rng: np.random.Generator, supersample: int = 4) -> np.ndarray:
+                 rng: np.random.Generator, supersample: int = 8) -> np.ndarray:
     """Image (H, W, 3) or (H, W) uint8 of the board at pose board -> camera (rvec, tvec).
 
     Exact area sampling where it matters: a pixel whose four corners fall in one square
     (or all off the paper) takes that square's value; only pixels that an edge crosses
-    are supersampled n x n, so corners are sub-pixel exact at a fraction of the cost.
+    are supersampled n x n. The n x n grid quantises each edge's coverage, and over a
+    board whose edges drift slowly across the pixel grid that error is a smooth (moire)
+    field the corner detector follows: at n = 4 a far board 86 px wide (sweep 3's s8)
+    had corners 0.09 px rms off with a 0.04 px gradient over the board, and its pose, noise
+    free, came out 0.55 deg off; n = 8: 0.03 px, 0.23 deg; n = 16: 0.02 px, 0.22 deg.
     """
     w, h = view.calibration.image_size
     R = cv2.Rodrigues(np.asarray(rvec, float))[0]

@@ -34,6 +34,7 @@ log = logging.getLogger(__name__)
 
 # purposes of the random streams
 _BACKGROUND, _FRAME, _SCHEDULE, _BOARD, _PLATFORM = range(5)
+WORLD_BOARD_SUPERSAMPLE = 16  # the one image that fixes the pose: its edges sampled finer (synth.board.render_board)
 
 
 def _rng(seed: int, *key: int) -> np.random.Generator:
@@ -72,7 +73,8 @@ def _write_calibration_images(root: Path, sc: Scenario, index: int, view: Camera
     rvec, tvec = world_board_pose(view, wb.origin_m, wb.x_axis, wb.y_axis)
     if not board_visible(view, board, rvec, tvec):
         raise SessionError(f"{sc.path}: key 'synth.world_board': the board is not wholly in view of camera '{cam.name}'")
-    write_image(root / "calib" / f"{cam.name}_world.{sc.calib_format}", render_board(view, board, rvec, tvec, cam.imaging, rng))
+    image = render_board(view, board, rvec, tvec, cam.imaging, rng, supersample=WORLD_BOARD_SUPERSAMPLE)
+    write_image(root / "calib" / f"{cam.name}_world.{sc.calib_format}", image)
 
 
 def _occluded(sc: Scenario, cam: SynthCamera, t: float) -> tuple[int, ...]:
