@@ -25,7 +25,7 @@ from calibration.io import CameraCalibration
 from pipeline.codec_lag import has_picture_types, lags_to_take_out, on_intra_timing, picture_types
 from pipeline.errors import StageError
 from pipeline.model.geometry import ship_to_world
-from pipeline.platform_log import PlatformLog, check_coverage
+from pipeline.platform_log import PlatformLog, check_coverage, platform_time
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +37,7 @@ MIN_R2 = 0.5  # share of the tracked pixel motion the logged motion must explain
 MIN_COVER = 0.9  # fraction of the video the log must cover (platform_log.check_coverage)
 GRID_DT = 0.01  # s, the coarse search grid; the parabola and the refinement go below it
 CLUSTER_S = 0.2  # s, residuals this close in time share log noise: one cluster of the covariance
+GAP_MARGIN_S = 0.05  # s, samples this close to a gap of the log are left out too (the coarse clock's error)
 DERIV_H = 0.01  # s, central-difference step of d(pixel)/d(platform time), over a few log samples
 
 
@@ -107,7 +108,8 @@ def estimate_alignment(session, tracks: pd.DataFrame, calibrations: dict[str, Ca
     coarse = _coarse_offset(platform_tracks, platform_log, cfg.offset_s, cfg.search_s, cfg.drift_ppm)
     # checked at the coarse offset: the refinement moves it by a few ms at most
     covered = check_coverage(platform_log, *span, coarse.offset_s, cfg.drift_ppm, MIN_COVER)
-    platform_tracks = _clip_tracks(platform_tracks, covered)
+    platform_tracks = _measured_samples(_clip_tracks(platform_tracks, covered), platform_log, coarse.offset_s,
+                                        cfg.drift_ppm)
     result, predicted = _refine(platform_tracks, platform_log, coarse, cfg.drift_ppm)
     on_intra = _on_intra_timing(platform_tracks, predicted)  # inter-frame video: pivot lag of predicted pictures
     if on_intra is not None:
@@ -148,6 +150,20 @@ def _clip_tracks(tracks: list[_Track], covered: tuple[float, float]) -> list[_Tr
     return [tr for tr in out if tr.t.size >= MIN_SAMPLES]
 
 
+def _measured_samples(tracks: list[_Track], platform_log: PlatformLog, offset_s: float,
+                      drift_ppm: float) -> list[_Track]:
+    """The tracks without the samples whose platform time (at the coarse clock, widened by
+    GAP_MARGIN_S) falls in a filled gap of the log: there the log was not measured."""
+    if not platform_log.gaps:
+        return tracks
+    out = []
+    for tr in tracks:
+        tp = platform_time(tr.t, offset_s, drift_ppm)
+        keep = platform_log.measured(tp - GAP_MARGIN_S) & platform_log.measured(tp + GAP_MARGIN_S)
+        out.append(dataclasses.replace(tr, t=tr.t[keep], uv=tr.uv[keep], picture=tr.picture[keep]))
+    return [tr for tr in out if tr.t.size >= MIN_SAMPLES]
+
+
 def _masked_stats(P: np.ndarray, mP: np.ndarray, T: np.ndarray, mT: np.ndarray):
     """Pearson terms of P[L + j] against T[j] over the samples both masks keep, for each lag L.
 
@@ -180,23 +196,25 @@ def _coarse_offset(tracks: list[_Track], platform_log: PlatformLog, centre_s: fl
     n_lags = int(np.ceil(2 * search_s / GRID_DT)) + 1
     tp = centre_s - search_s + s0 + GRID_DT * np.arange(n + n_lags - 1)  # platform grid
     in_log = ((tp >= platform_log.t_s[0]) & (tp <= platform_log.t_s[-1])).astype(float)
-    count, cov, var_p, var_t = (np.zeros(n_lags) for _ in range(4))
+    measured = platform_log.measured(tp).astype(float)  # the log's gaps are filled, not measured: left out
+    count, covering, cov, var_p, var_t = (np.zeros(n_lags) for _ in range(5))
     n_total = 0.0  # samples on the camera grid, both pixel axes
     for tr in tracks:
         j = np.clip(np.rint((scale * tr.t - s0) / GRID_DT).astype(int), 0, n - 1)
         mT = np.zeros(n)
         mT[j] = 1.0
         n_total += 2 * mT.sum()
+        covering += 2 * np.rint(correlate(in_log, mT, mode="valid", method="fft"))
         pred = tr.predict(platform_log, tp)
         for c in range(2):
             T = np.zeros(n)
             T[j] = tr.uv[:, c]
-            k, cv, vp, vt = _masked_stats(pred[:, c], in_log, T, mT)
+            k, cv, vp, vt = _masked_stats(pred[:, c], measured, T, mT)
             count += k
             cov, var_p, var_t = cov + k * cv, var_p + k * vp, var_t + k * vt
-    valid = count >= MIN_COVER * n_total
+    valid = covering >= MIN_COVER * n_total
     if not valid.any():  # say how much the best-covering offset covers, not the search centre
-        best_s = centre_s - search_s + GRID_DT * int(np.argmax(count))
+        best_s = centre_s - search_s + GRID_DT * int(np.argmax(covering))
         check_coverage(platform_log, s0 / scale, (s0 + (n - 1) * GRID_DT) / scale, best_s, drift_ppm, MIN_COVER)
         raise StageError(f"{platform_log.label()}: the log covers the video at no offset within "
                          f"{centre_s:g} ± {search_s:g} s ([alignment] offset_s, search_s)")

@@ -29,14 +29,13 @@ from scipy.linalg import solveh_banded
 from scipy.signal import welch
 
 from pipeline.model import PlatformMotion, log_motion
-from pipeline.platform_log import PlatformLog
+from pipeline.platform_log import CHANNELS, PlatformLog
 
 log = logging.getLogger(__name__)
 
 BLOCK_S = 0.1  # block length of the means, and the knot spacing of the excitation spline
 MARGIN_S = 2.0  # log kept around the window: the smoother's end effects stay outside it
 INTERP_LAM = 1e-9  # log_motion's smoothing of the already smooth block means: (near) interpolation
-_CHANNELS = ("roll", "pitch", "yaw", "surge", "sway", "heave")
 SNR_MIN = 10.0  # periodogram power over the noise's that counts as motion
 HALF_OVER_TOP = 4.0  # the smoother's half-amplitude frequency over the motion band's top
 WELCH_SEGMENT = 128  # samples per Welch segment (12.8 s of 0.1 s blocks: 0.08 Hz resolution)
@@ -55,13 +54,13 @@ def excitation_motion(platform_log: PlatformLog, offset_s: float, drift_ppm: flo
     blocks, counts = block_means(cropped, BLOCK_S)
     dt = float(np.median(np.diff(blocks.t_s)))
     smoothed, summary = {}, {}
-    for name in _CHANNELS:
+    for name in CHANNELS:
         raw, y = getattr(cropped, name), getattr(blocks, name)
         sigma = noise_std(raw)
         smoothed[name], s = snr_smooth(y, sigma / np.sqrt(counts), dt)
         summary[name] = {"noise_std": sigma, "cutoff_hz": _cutoff_hz(s, dt)}
     log.debug("fit excitation: %d block means of %.2f s; %s", blocks.t_s.size, dt, summary)
-    clean = PlatformLog(blocks.t_s, *(smoothed[c] for c in _CHANNELS), path=platform_log.path)
+    clean = PlatformLog(blocks.t_s, *(smoothed[c] for c in CHANNELS), path=platform_log.path)
     return log_motion(clean, offset_s, drift_ppm, lam=INTERP_LAM), summary
 
 
@@ -78,7 +77,7 @@ def block_means(platform_log: PlatformLog, block_s: float) -> tuple[PlatformLog,
     counts = np.bincount(index)
     used = counts > 0
     mean = lambda x: (np.bincount(index, weights=x) / np.maximum(counts, 1))[used]  # noqa: E731
-    return (PlatformLog(mean(t), *(mean(getattr(platform_log, c)) for c in _CHANNELS), path=platform_log.path),
+    return (PlatformLog(mean(t), *(mean(getattr(platform_log, c)) for c in CHANNELS), path=platform_log.path),
             counts[used].astype(float))
 
 
@@ -86,7 +85,7 @@ def renoised(platform_log: PlatformLog, rng: np.random.Generator) -> PlatformLog
     """The log with fresh white noise of each channel's own noise std (noise_std) added:
     one parametric-bootstrap draw of what the logger's noise does to the excitation."""
     noisy = {c: getattr(platform_log, c) + rng.normal(0.0, noise_std(getattr(platform_log, c)), platform_log.t_s.size)
-             for c in _CHANNELS}
+             for c in CHANNELS}
     return dataclasses.replace(platform_log, **noisy)
 
 

@@ -3,7 +3,9 @@
 Columns: t_s, roll_deg, pitch_deg; optional yaw_deg, surge_m, sway_m, heave_m; others
 ignored. Any sample rate, irregular samples. An optional column left empty counts as absent
 (its channel 0). Rows with a garbled or non-finite value are dropped with a warning naming
-the row; a log that is unusable raises a DataError.
+the row; a log that is unusable raises a DataError. A gap in the log (a step of more than
+GAP_FACTOR median intervals) is reported and filled (:func:`filled_gaps`); the alignment
+leaves the video's samples inside it out (``PlatformLog.measured``).
 """
 
 from __future__ import annotations
@@ -24,6 +26,9 @@ REQUIRED_COLUMNS = ("t_s", "roll_deg", "pitch_deg")
 OPTIONAL_COLUMNS = ("yaw_deg", "surge_m", "sway_m", "heave_m")
 SMOOTH_BELOW = 0.25  # a log sampled this many times faster than the camera is smoothed first ...
 SMOOTH_SIGMA = 0.5  # ... with a Gaussian of this many frame intervals (PlatformLog.as_camera_sees_it)
+CHANNELS = ("roll", "pitch", "yaw", "surge", "sway", "heave")
+GAP_FACTOR = 5.0  # a step of more than this many median sample intervals is a gap in the log ...
+GAP_FIT_S = 0.5  # ... filled by a cubic fitted to the log this long (at least the gap's length) on each side
 
 
 @dataclass(frozen=True)
@@ -41,11 +46,20 @@ class PlatformLog:
     sway: np.ndarray
     heave: np.ndarray
     path: Path | None = None
+    gaps: tuple[tuple[float, float], ...] = ()  # platform-clock (start, end) of the gaps filled (filled_gaps)
 
     @property
     def translation(self) -> np.ndarray:
         """(N, 3) surge, sway, heave."""
         return np.stack([self.surge, self.sway, self.heave], axis=1)
+
+    def measured(self, t_platform) -> np.ndarray:
+        """Bool (N,): platform-clock times inside the log and outside its filled gaps."""
+        t = np.asarray(t_platform, dtype=float)
+        inside = (t >= self.t_s[0]) & (t <= self.t_s[-1])
+        for start, end in self.gaps:
+            inside &= (t <= start) | (t >= end)
+        return inside
 
     def covers(self, t_start: float, t_end: float) -> bool:
         """Whether the log spans the platform-clock interval [t_start, t_end]."""
@@ -77,8 +91,7 @@ class PlatformLog:
         out = t if dt_s is None else np.arange(t[0], t[-1], dt_s)
         smooth = lambda x: np.interp(out, t, gaussian_filter1d(np.interp(t, self.t_s, x), sigma_s / fine,  # noqa: E731
                                                                mode="nearest"))
-        return PlatformLog(out, *(smooth(getattr(self, c)) for c in ("roll", "pitch", "yaw", "surge", "sway", "heave")),
-                           path=self.path)
+        return PlatformLog(out, *(smooth(getattr(self, c)) for c in CHANNELS), path=self.path, gaps=self.gaps)
 
     def as_camera_sees_it(self, frame_interval_s: float) -> "PlatformLog":
         """This log smoothed (sigma SMOOTH_SIGMA frame intervals) when sampled more than 1 / SMOOTH_BELOW
@@ -98,8 +111,8 @@ class PlatformLog:
     def cropped(self, t_start: float, t_end: float) -> "PlatformLog":
         """The samples with t_start <= t_s <= t_end (platform clock)."""
         keep = (self.t_s >= t_start) & (self.t_s <= t_end)
-        return PlatformLog(*(getattr(self, c)[keep] for c in ("t_s", "roll", "pitch", "yaw", "surge", "sway", "heave")),
-                           path=self.path)
+        return PlatformLog(self.t_s[keep], *(getattr(self, c)[keep] for c in CHANNELS), path=self.path,
+                           gaps=tuple(g for g in self.gaps if g[1] >= t_start and g[0] <= t_end))
 
     def median_interval_s(self) -> float:
         return float(np.median(np.diff(self.t_s)))
@@ -140,11 +153,46 @@ def read_platform_log(path: str | Path) -> PlatformLog:
     if len(values) < 4:
         raise DataError(f"{path}: fewer than 4 usable rows")
     get = lambda c: values[c].to_numpy(float) if c in values else np.zeros(len(values))  # noqa: E731
-    return PlatformLog(
+    return filled_gaps(PlatformLog(
         t_s=values["t_s"].to_numpy(float), roll=np.radians(get("roll_deg")), pitch=np.radians(get("pitch_deg")),
         yaw=np.unwrap(np.radians(get("yaw_deg"))), surge=get("surge_m"), sway=get("sway_m"),
         heave=get("heave_m"), path=path,
-    )
+    ))
+
+
+def filled_gaps(platform_log: PlatformLog) -> PlatformLog:
+    """The log with samples at its median interval inside every gap, and the gaps recorded.
+
+    A logger that stalls leaves a step of many sample intervals; linear interpolation across
+    it bends a ship's motion into a chord (on a sea state 5 log with 0.5 s missing, A(t) was
+    then off by millimetres and the alignment 14 ms: z 1.9). Each channel is filled by a cubic
+    least-squares fit to the samples within max(GAP_FIT_S, gap) on both sides, which follows a
+    swell's curvature and averages the logger's noise. The gap is kept in ``gaps``: the
+    alignment uses only measured samples, and a warning names the file and the gaps.
+    """
+    t = platform_log.t_s
+    step = platform_log.median_interval_s()
+    starts = np.flatnonzero(np.diff(t) > GAP_FACTOR * step)
+    if starts.size == 0:
+        return platform_log
+    times, values = [t], {c: [getattr(platform_log, c)] for c in CHANNELS}
+    for i in starts:
+        t0, t1 = t[i], t[i + 1]
+        reach = max(GAP_FIT_S, t1 - t0)
+        near = (t >= t0 - reach) & (t <= t1 + reach)
+        inside = t0 + step * np.arange(1, int(np.ceil((t1 - t0) / step)))
+        x, x_near = (inside - t0) / (t1 - t0), (t[near] - t0) / (t1 - t0)  # scaled: a well-conditioned fit
+        for c in CHANNELS:
+            values[c].append(np.polyval(np.polyfit(x_near, getattr(platform_log, c)[near], 3), x))
+        times.append(inside)
+    gaps = tuple((float(t[i]), float(t[i + 1])) for i in starts)
+    longest = max(gaps, key=lambda g: g[1] - g[0])
+    log.warning("%s: %d gap(s) in the log, %.3f s in all (longest %.3f s from t_s %.3f): filled by a cubic through "
+                "the log on either side; the alignment leaves them out", platform_log.label(), len(gaps),
+                sum(b - a for a, b in gaps), longest[1] - longest[0], longest[0])
+    order = np.argsort(np.concatenate(times), kind="stable")
+    column = lambda parts: np.concatenate(parts)[order]  # noqa: E731
+    return PlatformLog(column(times), *(column(values[c]) for c in CHANNELS), path=platform_log.path, gaps=gaps)
 
 
 def platform_time(t_camera, offset_s: float, drift_ppm: float):

@@ -122,3 +122,18 @@ def test_log_outside_the_whole_search_fails_cleanly(tmp_path):
         warnings.simplefilter("error", RuntimeWarning)
         with pytest.raises(DataError, match=r"platform\.csv.*does not cover camera time"):
             estimate_alignment(session, tracks, {"cam0": synth.camera()}, plog)
+
+
+def test_a_gap_in_the_log_is_reported_filled_and_left_out(tmp_path, caplog):
+    """0.8 s of the log missing: linear interpolation bends the swell there; the fill and the
+    masked samples keep the offset where it is."""
+    session, tracks, _ = _setup(tmp_path)
+    frame = synth.platform_log_frame(-5.0, 75.0)
+    gap = (OFFSET_S + 10.0, OFFSET_S + 10.8)
+    frame[(frame.t_s < gap[0]) | (frame.t_s > gap[1])].to_csv(tmp_path / "gappy.csv", index=False)
+    with caplog.at_level(logging.WARNING):
+        plog = read_platform_log(tmp_path / "gappy.csv")
+    assert "gappy.csv: 1 gap(s) in the log" in caplog.text and len(plog.gaps) == 1
+    assert not plog.measured([gap[0] + 0.4])[0] and plog.measured([gap[0] - 0.1, gap[1] + 0.1]).all()
+    out = estimate_alignment(session, tracks, {"cam0": synth.camera()}, plog).to_json()
+    assert abs(out["offset_s"] - OFFSET_S) < 2e-3 and out["covers"] is True

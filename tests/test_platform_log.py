@@ -90,3 +90,27 @@ def test_real_floating_platform_log_reads(tmp_path):
     assert np.abs(np.diff(np.degrees(log.yaw))).max() < 20.0  # unwrapped: no 360 deg jumps
     assert raw["yaw"].diff().abs().max() > 300.0  # the file does wrap at +-180 deg
     assert np.degrees(log.roll).mean() == pytest.approx(raw["roll"].mean(), abs=1e-6)
+
+
+def test_a_gap_is_filled_along_the_motion_and_jitter_is_no_gap(tmp_path, caplog):
+    """A swell of 6 s period, 0.6 s missing: the fill follows its curvature (linear interpolation
+    is off by up to 0.2 deg there, the fill by 0.03); irregular sample times alone are not gaps."""
+    rng = np.random.default_rng(1)
+    t = np.arange(0, 20, 0.005) + rng.uniform(-0.002, 0.002, 4000)
+    swell = lambda x: 4.0 * np.sin(2 * np.pi * x / 6.0 + 0.3)  # noqa: E731
+    frame = pd.DataFrame({"t_s": t, "roll_deg": swell(t) + rng.normal(0, 0.01, t.size), "pitch_deg": 0 * t})
+    frame.to_csv(tmp_path / "jitter.csv", index=False)
+    assert read_platform_log(tmp_path / "jitter.csv").gaps == ()
+    missing = (t > 7.2) & (t < 7.8)
+    frame[~missing].to_csv(tmp_path / "gap.csv", index=False)
+    with caplog.at_level(logging.WARNING):
+        log = read_platform_log(tmp_path / "gap.csv")
+    assert "gap.csv: 1 gap(s) in the log" in caplog.text and "from t_s 7.19" in caplog.text
+    (start, end), = log.gaps
+    inside = (log.t_s > start) & (log.t_s < end)
+    assert inside.sum() >= 100 and np.all(np.diff(log.t_s) > 0)
+    fill_err = np.abs(np.degrees(log.roll[inside]) - swell(log.t_s[inside])).max()
+    chord_err = np.abs(np.interp(log.t_s[inside], [start, end], swell(np.array([start, end])))
+                       - swell(log.t_s[inside])).max()
+    assert fill_err < 0.04 and chord_err > 4 * fill_err
+    assert log.cropped(0.0, 5.0).gaps == () and log.smoothed(0.01).gaps == log.gaps
