@@ -113,7 +113,7 @@ def load_calibration(path: str | Path) -> CameraCalibration:
     """Read the contract's calibration JSON; a bad file is a one-line DataError naming it."""
     path = Path(path)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        data = json.loads(path.read_text(encoding="utf-8-sig"))  # -sig: tolerate a leading BOM
     except FileNotFoundError:
         raise DataError(f"{path}: calibration file not found") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:

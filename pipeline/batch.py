@@ -84,9 +84,9 @@ def run_name(session: Path) -> str:
     folder name; made safe as a folder name. The session is validated later, in its worker."""
     name = None
     try:
-        with open(Path(session) / "session.toml", "rb") as f:
-            name = tomllib.load(f).get("session", {}).get("name")
-    except (OSError, tomllib.TOMLDecodeError, AttributeError):
+        text = (Path(session) / "session.toml").read_text(encoding="utf-8-sig")
+        name = tomllib.loads(text).get("session", {}).get("name")
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, AttributeError):
         pass  # the run reports the problem in its row
     if not isinstance(name, str) or not name.strip():
         name = Path(session).resolve().name

@@ -188,7 +188,7 @@ def load_session(path: str | Path, require_recording: bool = True) -> Session:
     toml_path = path if path.suffix == ".toml" else path / "session.toml"
     folder = toml_path.parent
     try:
-        raw = tomllib.loads(toml_path.read_text(encoding="utf-8"))
+        raw = tomllib.loads(toml_path.read_text(encoding="utf-8-sig"))  # -sig: a Windows editor's BOM is no TOML error
     except FileNotFoundError:
         raise SessionError(f"{toml_path}: no session.toml here") from None
     except (OSError, UnicodeDecodeError) as exc:

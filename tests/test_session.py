@@ -98,6 +98,16 @@ def test_not_toml_and_missing_file(write_session, tmp_path):
         load_session(write_session("[rig\nx=1"))
 
 
+def test_a_byte_order_mark_and_windows_line_ends_are_read(write_session):
+    """Notepad's UTF-8 files start with a BOM, which tomllib alone rejects at line 1, column 1."""
+    from conftest import EXAMPLE_TOML
+    folder = write_session()
+    (folder / "session.toml").write_bytes(b"\xef\xbb\xbf" + EXAMPLE_TOML.replace("\n", "\r\n").encode())
+    bom, plain = load_session(folder), load_session(write_session(name="plain"))
+    assert bom.rig.main_cable_m == plain.rig.main_cable_m and bom.name == plain.name
+    assert [m.name for m in bom.markers] == [m.name for m in plain.markers]
+
+
 def test_docs_list_every_schema_key_with_its_default():
     doc = (REPO / "docs" / "session-keys.md").read_text()
     for table, keys in _SCHEMA.items():
