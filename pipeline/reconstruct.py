@@ -109,13 +109,16 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
         # the other cameras' pixels of the same moment tell a marker from its mirror image
         return min(starts, key=lambda start: _misfit(h, start[0], others, A_nom))
 
-    x0, P0 = start_from(next(g for g in timeline.groups if 0 in g.roles))
+    first = next(g for g in timeline.groups if 0 in g.roles)
+    x0, P0 = start_from(first)
     setup = FilterSetup(timeline.times, timeline.groups_at, A_nom, h, layout, x0, P0,
                         pixel_noise_guess(rows, len(cameras)), reinit=start_from,
-                        wrong_branch=_branch_check(h, calibrations[cameras[0]], A_nom) if len(cameras) == 1 else None)
-    n_tune = min(TUNE_EVENTS, len(timeline.times))
-    # a record shorter than the burn-in keeps two thirds of its events in the likelihood
-    q_angle, c = tune_noise(setup, Q_PIVOT, n_tune, min(BURN_IN_EVENTS, n_tune // 3))
+                        wrong_branch=_branch_check(h, calibrations[cameras[0]], A_nom) if len(cameras) == 1 else None,
+                        start_event=first.event)
+    n_tune = min(TUNE_EVENTS, len(timeline.times) - first.event)
+    # a record shorter than the burn-in keeps two thirds of its events in the likelihood; both count
+    # from the filter's start
+    q_angle, c = tune_noise(setup, Q_PIVOT, first.event + n_tune, first.event + min(BURN_IN_EVENTS, n_tune // 3))
     setup.sigma_px = setup.sigma_px * np.sqrt(c)
     if has_picture_types(rows):  # inter-frame video: put the predicted pictures on the intra ones' timing
         timeline, lags, run, (xs, Ps) = _on_intra_timing(setup, timeline, rows, (q_angle * c, Q_PIVOT * c),

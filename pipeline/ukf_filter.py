@@ -64,6 +64,7 @@ class FilterSetup:
     lost_after: int = 8  # consecutive camera frames in which a marker is gated = lost
     reinit_gap_s: float = 0.5  # no marker accepted for this long (a gap) restarts too
     wrong_branch: Callable | None = None  # (Group, x) -> True when x is on the mirror branch of that frame's rays
+    start_event: int = 0  # the event of the frame x0 comes from; the filter starts there (see run_filter)
 
     def __post_init__(self):
         n = self.layout.n
@@ -100,19 +101,29 @@ class FilterRun:
 
 def run_filter(setup: FilterSetup, q_angle: float, q_pivot: float, stop: int | None = None,
                burn_in: int = 0) -> FilterRun:
-    """Forward pass over events [0, stop): predict with the real dt, then update per camera frame."""
+    """Forward pass over events [0, stop): predict with the real dt, then update per camera frame.
+
+    The pass starts at setup.start_event, the frame x0 was cast from: events before it (no
+    hook seen yet, or outside the platform log) hold x0 with F = I, Q = 0, so the smoother
+    carries the first informed state back to them. Predicting x0 forward from the record's
+    first time instead spread the sigma points over tens of degrees when the first hook came
+    late (a log starting 0.4 s into the video: psi2 818 deg at the first covered frame).
+    """
     E = len(setup.times) if stop is None else stop
     n = setup.layout.n
     run = FilterRun(np.zeros((E, n)), np.zeros((E, n, n)), np.zeros((E, n, n)), np.zeros((E, n, n)), {})
     x, P = setup.x0.copy(), setup.P0.copy()
     model = _transition_cache(setup.layout, q_angle, q_pivot)
-    gated_in_a_row, last_ok = {}, setup.times[0]  # role -> its camera frames gated since it last passed
+    start = setup.start_event
+    gated_in_a_row, last_ok = {}, setup.times[min(start, E - 1)]  # role -> its camera frames gated since it last passed
     for e in range(E):
-        if e > 0:
+        if 0 < e <= start:
+            run.Fs[e - 1], run.Qs[e - 1] = np.eye(n), np.zeros((n, n))
+        elif e > start:
             F, Q = run.Fs[e - 1], run.Qs[e - 1] = model(setup.times[e] - setup.times[e - 1])
             x = F @ x  # x = F x
             P = F @ P @ F.T + Q  # P = F P F' + Q
-        for g in setup.groups_at[e]:
+        for g in setup.groups_at[e] if e >= start else ():
             # after a long gap the sigma points would spread over tens of degrees, where the
             # unscented transform no longer approximates the projection: restart from the pixels
             # (the smoother still bridges the gap from both sides). A time criterion, not a std

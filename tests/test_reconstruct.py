@@ -334,3 +334,20 @@ def test_a_frame_whose_markers_were_seen_but_gated_is_measured(tmp_path):
     status = rec.angles.set_index(np.rint(rec.angles["t_s"] / 0.03).astype(int))["status"]
     assert rec.info["n_gated"] >= 4
     assert status[60] == "measured" and status[80] == "bridged" and status[59] == "measured"
+
+
+def test_a_log_starting_after_the_video_starts_the_filter_at_its_first_covered_frame(tmp_path):
+    """The first 0.4 s without A(t): empty rows; the filter must start at the first covered frame,
+    not predict x0 forward from the record's start (psi2 was 818 deg there, std 0.9)."""
+    offset = 3.25
+    session = make_session(tmp_path / "s")
+    cals = two_cameras()
+    tracks, truth, _ = synth_tracks(session, cals, SynthConfig(duration_s=6.0, platform_offset_s=offset, seed=12))
+    frame = platform_log_frame(6.0, offset)
+    frame[frame["t_s"] >= offset + 0.4].to_csv(tmp_path / "platform.csv", index=False)
+    plog = read_platform_log(tmp_path / "platform.csv")
+    rec = reconstruct_exact(session, tracks, cals, plog, {"offset_s": offset, "drift_ppm": 0.0, "method": "manual"})
+    before = rec.angles["t_s"].to_numpy() < plog.t_s[0] - offset
+    assert 13 <= before.sum() <= 15 and rec.angles.loc[before, "theta1_deg"].isna().all()
+    err = angle_errors(rec.angles, truth)[~before[: len(truth)]]
+    assert np.all(np.abs(err) <= 0.3) and np.all(np.sqrt(np.mean(err ** 2, axis=0)) <= 0.1)
