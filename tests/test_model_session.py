@@ -79,6 +79,9 @@ def test_metrics_on_a_known_decay():
     assert np.isnan(settling_time_s(t, 10 * np.cos(t)))
     with pytest.raises(InputError):
         settling_time_s(t[:5], angle)
+    # an all-NaN series (a failed simulation in the report): NaN, not an IndexError
+    empty = np.full(t.size, np.nan)
+    assert np.isnan(swing_reduction_percent(t, empty)) and np.isnan(settling_time_s(t, empty))
 
 
 def test_one_study_writes_figure_and_table(tmp_path):

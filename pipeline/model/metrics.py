@@ -23,15 +23,15 @@ def _check(t, angle_deg):
 
 
 def initial_amplitude_deg(t, angle_deg, window_s: float = DEFAULT_WINDOW_S) -> float:
-    """max |angle| over the first window_s seconds (t (N,), angle (N,) deg)."""
+    """max |angle| over the first window_s seconds (t (N,), angle (N,) deg); NaN without a finite sample."""
     t, a = _check(t, angle_deg)
-    return float(np.max(np.abs(a[t <= t[0] + window_s])))
+    return float(np.max(np.abs(a[t <= t[0] + window_s]))) if a.size else float("nan")
 
 
 def late_amplitude_deg(t, angle_deg, window_s: float = DEFAULT_WINDOW_S) -> float:
-    """max |angle| over the last window_s seconds."""
+    """max |angle| over the last window_s seconds; NaN without a finite sample."""
     t, a = _check(t, angle_deg)
-    return float(np.max(np.abs(a[t >= t[-1] - window_s])))
+    return float(np.max(np.abs(a[t >= t[-1] - window_s]))) if a.size else float("nan")
 
 
 def swing_reduction_percent(t, angle_deg, window_s: float = DEFAULT_WINDOW_S) -> float:
@@ -49,6 +49,8 @@ def settling_time_s(t, angle_deg, band_deg: float | None = None, fraction: float
     the angle never leaves the band; NaN when it is still outside at the last sample.
     """
     t, a = _check(t, angle_deg)
+    if a.size == 0:  # an angle with no finite sample (a simulation that failed): nothing to measure
+        return float("nan")
     band = band_deg if band_deg is not None else fraction * initial_amplitude_deg(t, a, window_s)
     outside = np.flatnonzero(np.abs(a) > band)
     if outside.size == 0:
