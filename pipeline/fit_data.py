@@ -72,9 +72,16 @@ def excitation(session, platform_log, alignment, data: FitData):
     return still_motion(), None, "still", None
 
 
-def covered(data: FitData, platform_log: PlatformLog, offset: float, drift: float) -> FitData:
+def covered(data: FitData, platform_log: PlatformLog, offset: float, drift: float,
+            motion_span: tuple[float, float]) -> FitData:
+    """The samples the log covers (check_coverage: an error below 90 %) and the excitation spans.
+
+    motion_span: the camera-clock span of the denoised excitation, whose block means start and
+    end up to half a block inside the log: without it a log that starts inside the video left the
+    simulation's first tens of ms on a held pose, with a warning on every fit.
+    """
     c0, c1 = check_coverage(platform_log, data.t[0], data.t[-1], offset, drift)
-    keep = (data.t >= c0) & (data.t <= c1)
+    keep = (data.t >= max(c0, motion_span[0])) & (data.t <= min(c1, motion_span[1]))
     return FitData(data.t[keep], data.y[keep], data.w[keep])
 
 
