@@ -13,7 +13,7 @@ Sigma_c: the intrinsics' full covariance from the calibration's quality report
 (``extra["quality"]["cov"]``, the k1-k2-k3 and fx-fy correlations kept; an older report's
 focal and centre std alone; defaults 0.1 % focal, 0.5 px centre, distortion 0); the pose from the world-board image
 when the session describes it: solvePnP's covariance sigma_b^2 (J_b' J_b)^-1 of the board's
-corner pixels (sigma_b from the report's extrinsics RMS, at least BOARD_SIGMA_FLOOR_PX),
+corner pixels (sigma_b: the report's extrinsics RMS and the detector's own CORNER_BIAS_PX in quadrature),
 and the pose's correlation with the intrinsics (the pose absorbs an intrinsics error so that
 the board stays reprojected, which pins the pixels near it). Without a board: 0.1 deg and
 5 mm per axis on rvec and tvec, independent.
@@ -35,7 +35,13 @@ from pipeline.ukf_model import MarkerProjector, sphere_image_centre
 log = logging.getLogger(__name__)
 
 INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")  # jacobian columns 6..14
-BOARD_SIGMA_FLOOR_PX = 0.05  # corner noise per coordinate assumed at least this (px)
+# The world board's corner error per coordinate: the PnP residuals' noise (from the report's
+# extrinsics RMS) and, in quadrature, the corner detector's own error, which a pose change
+# partly absorbs so the residuals cannot show it: noise free, the saddle fit is 0.02 px rms off
+# on 6-12 px squares (docs/calibration.md). Without it, on 16 clean-rendered world boards the
+# poses' errors were 1.75x their predicted variance (mean Mahalanobis^2 / 6); with it 1.0.
+CORNER_BIAS_PX = 0.02
+BOARD_SIGMA_UNSTATED_PX = 0.05  # a calibration file whose quality report states no extrinsics RMS
 ANGLE_PRIOR_RAD = 0.5  # weak prior in the gain: an unobservable angle gets a large, finite std
 FD_STEP_RAD = 1e-6
 FD_STEP_M = 1e-6  # finite-difference step of A along its velocity
@@ -124,7 +130,8 @@ def parameter_cov(cal: CameraCalibration, board_W: np.ndarray | None) -> np.ndar
     M = info_inv @ Jp.T  # (6, 2B)
     rms = quality.get("extrinsics_rms_px")
     dof = max(J.shape[0] - 6, 1)
-    sigma_b = max(float(rms) * np.sqrt(J.shape[0] / 2 / dof) if rms is not None else 0.0, BOARD_SIGMA_FLOOR_PX)
+    noise = float(rms) * np.sqrt(J.shape[0] / 2 / dof) if rms is not None else BOARD_SIGMA_UNSTATED_PX
+    sigma_b = float(np.hypot(noise, CORNER_BIAS_PX))
     T = -M @ Jk  # d pose / d k through the board fit (6, 9)
     S[:6, :6] = T @ Sk @ T.T + sigma_b**2 * info_inv
     S[:6, 6:] = T @ Sk
