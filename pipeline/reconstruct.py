@@ -42,6 +42,7 @@ COLUMNS = [*CONTRACT_COLUMNS, *FILTER_STD_COLUMNS, *CALIB_STD_COLUMNS, *TIMING_S
 Q_PIVOT = 0.05  # m^2/s^3, white acceleration of A: sea-state 6 roll moves a 2.2 m boom tip by ~0.3 m²/s² rms
 TUNE_EVENTS = 200  # events used to tune the noise (about 3 s of two cameras)
 BURN_IN_EVENTS = 30  # events after the start left out of the likelihood (initial transient)
+POORLY_SEEN_DEG = 0.25  # an angle whose rms std exceeds this is named in a warning (_warn_poorly_seen)
 P0_ANGLE_STD = np.radians([2.0, 60.0, 600.0])  # prior std of the angles (rad), rates, accelerations
 P0_PIVOT_STD = (0.3, 0.2, 1.0)  # and of dA (m; the platform can move A by tens of cm), its rate (m/s), acceleration (m/s^2)
 COVER_BRANCH_RAD = 3 * P0_ANGLE_STD[0]  # one camera: the start's prior covers a mirror branch nearer than this
@@ -324,8 +325,22 @@ def _results(timeline: Timeline, xs, Ps, std_parts, A_nom, layout: StateLayout, 
     aligned["roll_deg"], aligned["pitch_deg"] = roll_pitch[:, 0], roll_pitch[:, 1]
     n_bridged = int((angles["status"] == "bridged").sum())
     log.info("reconstruct: %d frame times, %d bridged", len(angles), n_bridged)
+    _warn_poorly_seen(angles, len(session.cameras))
     info["n_bridged"] = n_bridged
     return Reconstruction(angles, aligned, timeline.grid_t, x, std, layout, A, M, K, info)
+
+
+def _warn_poorly_seen(angles: pd.DataFrame, n_cameras: int) -> None:
+    """A warning naming the angles whose rms std exceeds POORLY_SEEN_DEG: the cameras' geometry
+    leaves them barely observed (sweep 4: one camera looking along the out-of-plane swing, 60 fps
+    at 960 x 720, psi1 / psi2 rms std 0.55 / 2.2 deg, errors 0.88 / 2.1 deg, most of them in the
+    half second where the hook crossed the line of sight; the samples: 0.03-0.07 deg)."""
+    rms = np.sqrt((angles[STD_COLUMNS] ** 2).mean())
+    poor = [f"{a} {rms[f'{a}_std_deg']:.2f}" for a in ANGLES if rms[f"{a}_std_deg"] > POORLY_SEEN_DEG]
+    if poor:
+        hint = "its line of sight runs along the swing" if n_cameras == 1 else "the cameras see it from similar directions"
+        warn_once(log, ("poorly seen", *(p.split()[0] for p in poor)), "reconstruct: the cameras barely see %s (rms std, deg; %s): add a "
+                  "camera looking across that swing, or view the rig from higher up", ", ".join(poor), hint)
 
 
 def _measured_frames(timeline: Timeline, frame_interval_s: float) -> np.ndarray:

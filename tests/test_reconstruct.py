@@ -351,3 +351,12 @@ def test_a_log_starting_after_the_video_starts_the_filter_at_its_first_covered_f
     assert 13 <= before.sum() <= 15 and rec.angles.loc[before, "theta1_deg"].isna().all()
     err = angle_errors(rec.angles, truth)[~before[: len(truth)]]
     assert np.all(np.abs(err) <= 0.3) and np.all(np.sqrt(np.mean(err ** 2, axis=0)) <= 0.1)
+
+
+def test_a_barely_seen_angle_is_named_in_a_warning(caplog):
+    from pipeline.reconstruct import _warn_poorly_seen
+    std = pd.DataFrame({"theta1_std_deg": [0.03] * 5, "psi1_std_deg": [0.6] * 5, "theta2_std_deg": [0.05] * 5,
+                        "psi2_std_deg": [3.1] * 5})
+    _warn_poorly_seen(std, 1)
+    assert "the cameras barely see psi1 0.60, psi2 3.10" in caplog.text and "theta" not in caplog.text
+    assert "line of sight" in caplog.text
