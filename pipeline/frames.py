@@ -52,12 +52,13 @@ class Frame:
 def _read_timestamps(path: Path) -> pd.DataFrame:
     """timestamps.csv -> DataFrame(frame int, t_s float); DataError naming the file."""
     try:
-        ts = pd.read_csv(path)
+        ts = pd.read_csv(path, skipinitialspace=True)  # "frame, t_s" as a spreadsheet writes it
     except (OSError, ValueError) as exc:
         raise DataError(f"{path}: cannot read timestamps ({exc})") from None
+    ts.columns = [str(c).strip() for c in ts.columns]
     for col in ("frame", "t_s"):
         if col not in ts.columns:
-            raise DataError(f"{path}: missing column '{col}'")
+            raise DataError(f"{path}: missing column '{col}' (have: {', '.join(ts.columns)})")
     ts = ts[["frame", "t_s"]]
     if ts.isna().any().any() or not np.all(np.diff(ts["frame"].to_numpy()) > 0):
         raise DataError(f"{path}: 'frame' must be increasing integers and 't_s' complete")

@@ -160,3 +160,15 @@ def test_chroma_subsampling_and_frame_prediction_of_video_sources(tmp_path, four
     assert (inter_frame_codec(camera) is not None) is predicted
     png = _png_camera(tmp_path / "png", _frames(2), [0, 1])
     assert open_frames(png, 0.03).chroma_subsampled is False and inter_frame_codec(png) is None
+
+
+def test_timestamps_header_with_spaces_and_other_columns(tmp_path):
+    """'t_s, frame, exposure_s' as a spreadsheet writes it: read; a missing column lists what is there."""
+    cam = _png_camera(tmp_path / "cam0", _frames(3), [0, 1, 2])
+    ts = tmp_path / "cam0" / "times.csv"
+    ts.write_text("t_s, frame, exposure_s\n0.0, 0, 0.004\n0.031, 1, 0.004\n0.062, 2, 0.004\n")
+    cam = Camera(**{**cam.__dict__, "timestamps": ts})
+    assert frame_index(cam, 0.03)["t_s"].tolist() == [0.0, 0.031, 0.062]
+    ts.write_text("time, frame\n0.0, 0\n")
+    with pytest.raises(DataError, match=r"times\.csv: missing column 't_s' \(have: time, frame\)"):
+        frame_index(cam, 0.03)
