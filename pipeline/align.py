@@ -35,6 +35,7 @@ MIN_PEAK = 0.5  # main-peak correlation below which the video does not match the
 MIN_SAMPLES = 20  # status-ok samples a track needs to take part
 MIN_R2 = 0.5  # share of the tracked pixel motion the logged motion must explain
 MIN_COVER = 0.9  # fraction of the video the log must cover (platform_log.check_coverage)
+MIN_SEARCH_COVER = 0.5  # fraction of the video a lag's log must cover to be a candidate of the coarse search
 GRID_DT = 0.01  # s, the coarse search grid; the parabola and the refinement go below it
 CLUSTER_S = 0.2  # s, residuals this close in time share log noise: one cluster of the covariance
 GAP_MARGIN_S = 0.05  # s, samples this close to a gap of the log are left out too (the coarse clock's error)
@@ -212,24 +213,33 @@ def _coarse_offset(tracks: list[_Track], platform_log: PlatformLog, centre_s: fl
             k, cv, vp, vt = _masked_stats(pred[:, c], measured, T, mT)
             count += k
             cov, var_p, var_t = cov + k * cv, var_p + k * vp, var_t + k * vt
-    valid = covering >= MIN_COVER * n_total
-    if not valid.any():  # say how much the best-covering offset covers, not the search centre
-        best_s = centre_s - search_s + GRID_DT * int(np.argmax(covering))
-        check_coverage(platform_log, s0 / scale, (s0 + (n - 1) * GRID_DT) / scale, best_s, drift_ppm, MIN_COVER)
-        raise StageError(f"{platform_log.label()}: the log covers the video at no offset within "
-                         f"{centre_s:g} ± {search_s:g} s ([alignment] offset_s, search_s)")
+    # the peak is sought wherever the log covers half the video; whether it covers enough there is
+    # checked at the peak (check_coverage, the caller): restricting the search to lags covering 90 %
+    # put a log starting 1 s into a 5 s video at the edge of those lags, 533 ms off, and aligned it
+    valid = covering >= MIN_SEARCH_COVER * n_total
+    best_s = centre_s - search_s + GRID_DT * int(np.argmax(covering))
+
+    def fail(message: str):
+        """The coverage DataError when no lag covers MIN_COVER of the video (then the log's extent
+        is the problem, said with the best-covering offset's interval), else StageError(message)."""
+        if covering.max() < MIN_COVER * n_total:
+            check_coverage(platform_log, s0 / scale, (s0 + (n - 1) * GRID_DT) / scale, best_s, drift_ppm, MIN_COVER)
+        return StageError(f"{platform_log.label()}: {message}")
+
+    if not valid.any():
+        raise fail(f"the log covers the video at no offset within {centre_s:g} ± {search_s:g} s ([alignment] "
+                   "offset_s, search_s)")
     r = np.where(valid, cov / np.sqrt(np.maximum(var_p * var_t, 1e-300)), -np.inf)
     peak = int(np.argmax(r))
     motion = float(np.sqrt(var_p[peak] / count[peak]))  # per pixel axis, pooled over tracks
     if motion < MIN_MOTION_PX:
-        raise StageError(f"{platform_log.label()}: the logged platform motion moves the pivot/deck markers only "
-                         f"{motion:.2f} px rms in the images (< {MIN_MOTION_PX:g} px): too weak to align on; "
-                         "set [alignment] method = \"manual\"")
+        raise fail(f"the logged platform motion moves the pivot/deck markers only {motion:.2f} px rms in the images "
+                   f"(< {MIN_MOTION_PX:g} px): too weak to align on; set [alignment] method = \"manual\"")
     ratio = _sidelobe_ratio(r, peak)
     if r[peak] < MIN_PEAK or ratio > AMBIGUOUS_RATIO:
-        raise StageError(f"{platform_log.label()}: no clear clock offset (correlation peak {r[peak]:.2f}, second peak "
-                         f"{ratio:.0%} of it) within {centre_s:g} ± {search_s:g} s; the excitation is too weak or "
-                         "too periodic to align on: set [alignment] method = \"manual\"")
+        raise fail(f"no clear clock offset (correlation peak {r[peak]:.2f}, second peak {ratio:.0%} of it) within "
+                   f"{centre_s:g} ± {search_s:g} s; the excitation is too weak or too periodic to align on: set "
+                   "[alignment] method = \"manual\"")
     offset = centre_s - search_s + GRID_DT * (peak + _parabola(r, peak))
     return _Coarse(float(offset), float(r[peak]), float(ratio), motion)
 

@@ -137,3 +137,12 @@ def test_a_gap_in_the_log_is_reported_filled_and_left_out(tmp_path, caplog):
     assert not plog.measured([gap[0] + 0.4])[0] and plog.measured([gap[0] - 0.1, gap[1] + 0.1]).all()
     out = estimate_alignment(session, tracks, {"cam0": synth.camera()}, plog).to_json()
     assert abs(out["offset_s"] - OFFSET_S) < 2e-3 and out["covers"] is True
+
+
+def test_a_log_starting_late_is_a_coverage_error_at_the_true_offset(tmp_path):
+    """The log starts 6 s into a 30 s video: at the true offset it covers 80 %. Lags covering 90 %
+    would all be wrong ones; the search must find the true one and say how little it covers."""
+    session, tracks, plog = _setup(tmp_path, log_span=(OFFSET_S + 6.0, 75.0))
+    with pytest.raises(DataError, match=r"does not cover camera time \[0\.000, 6\.0\d\d\] s \(offset 3\.2[12]\d s.*"
+                                         r"covered 80 %"):
+        estimate_alignment(session, tracks, {"cam0": synth.camera()}, plog)
