@@ -22,7 +22,7 @@ import pandas as pd
 from scipy.optimize import least_squares
 
 from pipeline.errors import StageError
-from pipeline.fit_params import Parameter, apply_values, free_parameters, parameter_table
+from pipeline.fit_params import Parameter, apply_values, fixed_start, free_parameters, parameter_table
 from pipeline.fit_residuals import angle_metrics, coloured_covariance, minima_spread, swing_metrics, whiteness
 from pipeline.fit_data import (FitData, covered, excitation, from_window_start, initial_state, offset_prior,
                                 window)
@@ -183,6 +183,7 @@ def fit_session(session, aligned: pd.DataFrame, platform_log: PlatformLog | None
     params = params_from_session(session)
     q0, qd0 = initial_state(data)
     table = free_parameters(session, parameter_table(params, q0, qd0), clock is not None)
+    table = fixed_start(session, table, t_ref, float(aligned["t_s"].min()))
     if not any(p.free for p in table):
         raise StageError(f"{session.toml_path}: key 'fit.free': no free parameter left to fit")
     with ThreadPoolExecutor(N_THREADS) as pool:

@@ -103,3 +103,28 @@ def apply_values(params: ModelParams, table: list[Parameter], values: dict[str, 
     q0[:len(angles)] = np.radians([v[f"simulation.initial_deg.{a}"] for a in angles])
     qd0[:len(angles)] = np.radians([v[f"simulation.initial_rate_deg_s.{a}"] for a in angles])
     return model, q0, qd0, v["fit.time_offset_s"]
+
+
+def fixed_start(session, table: list[Parameter], window_start_s: float, record_start_s: float) -> list[Parameter]:
+    """The table with a fixed initial state taken from [simulation] where that is the window's start.
+
+    A fixed start state is a value, not a guess, and the contract makes [simulation] the fit's
+    starting point: when the window starts at the record's first frame (within half a frame)
+    the fixed initial angles and rates are session.toml's. Later in the record [simulation]
+    says nothing, so the data's estimate (a cubic over the window's first 0.5 s) stays, with a
+    warning: its error is not in the parameters' std. Sweep 4 (free = ["cable_lengths"]): the
+    cubic's psi2 rate was 7.3 deg/s off, and the cable lengths came out 11 and 8 std off.
+    """
+    fixed = [p for p in table if p.name.startswith("simulation.initial") and not p.free]
+    if not fixed:
+        return table
+    if window_start_s - record_start_s > 0.5 * session.frame_interval_s:
+        log.warning("fit: the initial state is fixed but the window starts at %.3f s, after the record's start "
+                    "(%.3f s): taken from the data's first 0.5 s, whose error the parameters' std leaves out; free "
+                    "'initial_state' in [fit] free, or start the window at the record", window_start_s, record_start_s)
+        return table
+    sim = session.simulation
+    stated = {**{f"simulation.initial_deg.{a}": float(v) for a, v in zip(ANGLES, sim.initial_deg)},
+              **{f"simulation.initial_rate_deg_s.{a}": float(v) for a, v in zip(ANGLES, sim.initial_rate_deg_s)}}
+    log.info("fit: the fixed initial state is [simulation]'s (the window starts at the record's start)")
+    return [replace(p, value=stated[p.name]) if p in fixed else p for p in table]

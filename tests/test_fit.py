@@ -189,3 +189,23 @@ def test_restarts_keep_the_lowest_cost_and_report_the_minima(tmp_path, monkeypat
     assert minima["restarts"] == 2 and out["cost"] == min(minima["costs"]) < 0.5 * stopped["cost"]
     assert out["parameters"]["antiswing.k_l"]["value"] == pytest.approx(0.5, rel=0.05)
     assert minima["weights"][0] == 1.0 and len(minima["weights"]) == len(minima["costs"])
+
+
+@pytest.mark.parametrize("window", [None, (1.0, 12.0)])
+def test_a_fixed_initial_state_is_the_sessions_at_the_record_start(tmp_path, caplog, window):
+    """free = cable lengths only: the fixed start is [simulation]'s at the record's start (the lengths
+    then come out right); a window starting later keeps the data's estimate and says so."""
+    start = "\n[simulation]\ninitial_deg = [10.0, 10.0, 10.0, 10.0]\ninitial_rate_deg_s = [0.0, 0.0, 0.0, 0.0]\n"
+    truth_s, guess_s = _sessions(tmp_path, '["cable_lengths"]' + (f"\nwindow_s = {list(window)}" if window else ""),
+                                 guess_toml=synth.ANTISWING_TOML.format(k_l=0.5, c1=2.0, p1=2.0, c2=0.5) + start)
+    t = np.arange(0.0, 12.0, synth.FRAME_S)
+    aligned = synth.measured_angles(params_from_session(truth_s), sinusoidal_motion(truth_s.simulation.excitation),
+                                    [10] * 4, [0] * 4, t)
+    with caplog.at_level(logging.WARNING):
+        par = fit_session(guess_s, aligned, None, None).to_json()["parameters"]
+    if window is None:
+        for name, true in (("rig.main_cable_m", 1.0), ("rig.link_cable_m", 0.5)):
+            assert abs(par[name]["value"] - true) < max(3 * par[name]["std"], 1e-3), name
+        assert par["simulation.initial_rate_deg_s.psi2"]["value"] == 0.0
+    else:
+        assert "the initial state is fixed but the window starts at 1.0" in caplog.text
