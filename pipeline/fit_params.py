@@ -110,12 +110,14 @@ def fixed_start(session, table: list[Parameter], window_start_s: float, record_s
 
     A fixed start state is a value, not a guess, and the contract makes [simulation] the fit's
     starting point: when the window starts at the record's first frame (within half a frame)
-    the fixed initial angles and rates are session.toml's. Later in the record [simulation]
-    says nothing, so the data's estimate (a cubic over the window's first 0.5 s) stays, with a
-    warning: its error is not in the parameters' std. Sweep 4 (free = ["cable_lengths"]): the
+    the fixed initial angles and rates that session.toml states are its. A key it leaves out
+    (its default 0 says nothing about the record), or a window starting later, keeps the data's
+    estimate (a cubic over the window's first 0.5 s), the latter with a warning: its error is
+    not in the parameters' std. Sweep 4 (free = ["cable_lengths"]): the
     cubic's psi2 rate was 7.3 deg/s off, and the cable lengths came out 11 and 8 std off.
     """
-    fixed = [p for p in table if p.name.startswith("simulation.initial") and not p.free]
+    stated = session.simulation.stated  # a key left out means 0, no statement about this record
+    fixed = [p for p in table if not p.free and p.name.startswith(tuple(f"simulation.{k}." for k in stated))]
     if not fixed:
         return table
     if window_start_s - record_start_s > 0.5 * session.frame_interval_s:
@@ -124,7 +126,8 @@ def fixed_start(session, table: list[Parameter], window_start_s: float, record_s
                     "'initial_state' in [fit] free, or start the window at the record", window_start_s, record_start_s)
         return table
     sim = session.simulation
-    stated = {**{f"simulation.initial_deg.{a}": float(v) for a, v in zip(ANGLES, sim.initial_deg)},
-              **{f"simulation.initial_rate_deg_s.{a}": float(v) for a, v in zip(ANGLES, sim.initial_rate_deg_s)}}
-    log.info("fit: the fixed initial state is [simulation]'s (the window starts at the record's start)")
-    return [replace(p, value=stated[p.name]) if p in fixed else p for p in table]
+    given = {**{f"simulation.initial_deg.{a}": float(v) for a, v in zip(ANGLES, sim.initial_deg)},
+             **{f"simulation.initial_rate_deg_s.{a}": float(v) for a, v in zip(ANGLES, sim.initial_rate_deg_s)}}
+    log.info("fit: the fixed initial %s [simulation]'s (the window starts at the record's start)",
+             " and ".join({"initial_deg": "angles are", "initial_rate_deg_s": "rates are"}[k] for k in stated))
+    return [replace(p, value=given[p.name]) if p in fixed else p for p in table]

@@ -141,6 +141,7 @@ class Simulation:
     initial_rate_deg_s: np.ndarray = field(default_factory=lambda: np.zeros(4))
     duration_s: float = 60.0
     excitation: Excitation = field(default_factory=Excitation)
+    stated: tuple[str, ...] = ()  # the keys session.toml gives (the fit uses only a stated start state)
 
 
 FIT_FREE_GROUPS = ("damping", "k_l", "pretension", "initial_state", "cable_lengths", "time_offset")
@@ -369,7 +370,8 @@ def _build_simulation(r: _Reader, raw: dict) -> Simulation:
         excitation = Excitation(*values, sea_state=e["sea_state"])
     return Simulation(initial_deg=np.asarray(sim["initial_deg"], float),
                       initial_rate_deg_s=np.asarray(sim["initial_rate_deg_s"], float),
-                      duration_s=sim["duration_s"], excitation=excitation)
+                      duration_s=sim["duration_s"], excitation=excitation,
+                      stated=tuple(k for k in ("initial_deg", "initial_rate_deg_s") if k in raw.get("simulation", {})))
 
 
 def _build_fit(r: _Reader, raw: dict) -> Fit:

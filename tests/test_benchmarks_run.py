@@ -1,12 +1,14 @@
 """The benchmarks still run (on tiny inputs): the figures of docs/benchmarks.md come from them.
 
-Only that they finish and print their result line is checked here; their figures are
-measured on a quiet machine, never in tests.
+That they finish and print their result line is checked here, and where a benchmark states
+its truth (the fits' k_l) that it still finds it; their speed figures are measured on a quiet
+machine, never in tests.
 """
 
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -34,3 +36,5 @@ def test_benchmark_runs(name):
     output = done.stdout + done.stderr
     assert done.returncode == 0, output[-2000:]
     assert expected in output, output[-2000:]
+    for found in re.findall(r"k_l (\d\.\d+) \(truth 0\.5\)", output):  # a fit that still converges
+        assert abs(float(found) - 0.5) < 0.025, output[-2000:]
