@@ -19,9 +19,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 from scipy.optimize import least_squares
-from scipy.signal import correlate
 
 from calibration.io import CameraCalibration
+from pipeline.align_coarse import MIN_COVER, Coarse, coarse_offset
 from pipeline.codec_lag import has_picture_types, lags_to_take_out, on_intra_timing, picture_types
 from pipeline.errors import StageError
 from pipeline.model.geometry import ship_to_world
@@ -29,14 +29,8 @@ from pipeline.platform_log import PlatformLog, check_coverage, platform_time
 
 log = logging.getLogger(__name__)
 
-MIN_MOTION_PX = 2.0  # predicted marker motion (rms px) below which the log is too weak to align on
-AMBIGUOUS_RATIO = 0.9  # second correlation peak / main peak above which the offset is ambiguous
-MIN_PEAK = 0.5  # main-peak correlation below which the video does not match the log at all
 MIN_SAMPLES = 20  # status-ok samples a track needs to take part
 MIN_R2 = 0.5  # share of the tracked pixel motion the logged motion must explain
-MIN_COVER = 0.9  # fraction of the video the log must cover (platform_log.check_coverage)
-MIN_SEARCH_COVER = 0.5  # fraction of the video a lag's log must cover to be a candidate of the coarse search
-GRID_DT = 0.01  # s, the coarse search grid; the parabola and the refinement go below it
 CLUSTER_S = 0.2  # s, residuals this close in time share log noise: one cluster of the covariance
 GAP_MARGIN_S = 0.05  # s, samples this close to a gap of the log are left out too (the coarse clock's error)
 DERIV_H = 0.01  # s, central-difference step of d(pixel)/d(platform time), over a few log samples
@@ -83,14 +77,6 @@ class _Track:
         return self.cal.project(ship_to_world(self.p_S, roll, pitch, yaw, translation))
 
 
-@dataclass(frozen=True)
-class _Coarse:
-    offset_s: float
-    peak: float  # pooled correlation at the peak
-    sidelobe_ratio: float  # highest correlation outside the main lobe / peak
-    motion_px: float  # predicted marker motion at the peak, rms px
-
-
 def estimate_alignment(session, tracks: pd.DataFrame, calibrations: dict[str, CameraCalibration],
                        platform_log: PlatformLog | None) -> AlignmentResult:
     """Alignment of the contract: "none" without a log, "manual" from session.toml, else "auto"."""
@@ -106,7 +92,7 @@ def estimate_alignment(session, tracks: pd.DataFrame, calibrations: dict[str, Ca
         return AlignmentResult("manual", cfg.offset_s, 0.0, cfg.drift_ppm, 0.0, None, extra)
     platform_tracks = _platform_tracks(session, tracks, calibrations)
     platform_log = platform_log.as_camera_sees_it(session.frame_interval_s)
-    coarse = _coarse_offset(platform_tracks, platform_log, cfg.offset_s, cfg.search_s, cfg.drift_ppm)
+    coarse = coarse_offset(platform_tracks, platform_log, cfg.offset_s, cfg.search_s, cfg.drift_ppm)
     # checked at the coarse offset: the refinement moves it by a few ms at most
     covered = check_coverage(platform_log, *span, coarse.offset_s, cfg.drift_ppm, MIN_COVER)
     platform_tracks = _measured_samples(_clip_tracks(platform_tracks, covered), platform_log, coarse.offset_s,
@@ -163,111 +149,6 @@ def _measured_samples(tracks: list[_Track], platform_log: PlatformLog, offset_s:
         keep = platform_log.measured(tp - GAP_MARGIN_S) & platform_log.measured(tp + GAP_MARGIN_S)
         out.append(dataclasses.replace(tr, t=tr.t[keep], uv=tr.uv[keep], picture=tr.picture[keep]))
     return [tr for tr in out if tr.t.size >= MIN_SAMPLES]
-
-
-def _masked_stats(P: np.ndarray, mP: np.ndarray, T: np.ndarray, mT: np.ndarray):
-    """Pearson terms of P[L + j] against T[j] over the samples both masks keep, for each lag L.
-
-    P, mP: (m,) predicted signal on the platform grid and its 0/1 mask; T, mT: (n,) tracked
-    signal on the camera grid and its mask, n <= m. Returns count, cov, var_P, var_T, each
-    (m - n + 1,). Means are removed first so the FFT sums keep their precision.
-    """
-    P = np.where(mP > 0, P - _masked_mean(P, mP), 0.0)
-    T = np.where(mT > 0, T - _masked_mean(T, mT), 0.0)
-    corr = lambda a, b: correlate(a, b, mode="valid", method="fft")  # noqa: E731
-    count = np.maximum(np.rint(corr(mP, mT)), 1.0)
-    sP, sT = corr(P, mT) / count, corr(mP, T) / count
-    cov = corr(P, T) / count - sP * sT
-    return count, cov, corr(P * P, mT) / count - sP**2, corr(mP, T * T) / count - sT**2
-
-
-def _masked_mean(x: np.ndarray, mask: np.ndarray) -> float:
-    """Mean of x where mask > 0; 0 where nothing is kept (a log wholly outside the search: the
-    coverage check then says so, without numpy's empty-mean warning first)."""
-    keep = mask > 0
-    return float(x[keep].mean()) if keep.any() else 0.0
-
-
-def _coarse_offset(tracks: list[_Track], platform_log: PlatformLog, centre_s: float, search_s: float,
-                   drift_ppm: float) -> _Coarse:
-    """Offset maximising the pooled correlation of predicted vs tracked pixels within centre ± search."""
-    scale = 1.0 + drift_ppm * 1e-6
-    s0 = scale * min(tr.t[0] for tr in tracks)
-    n = int(np.ceil((scale * max(tr.t[-1] for tr in tracks) - s0) / GRID_DT)) + 1
-    n_lags = int(np.ceil(2 * search_s / GRID_DT)) + 1
-    tp = centre_s - search_s + s0 + GRID_DT * np.arange(n + n_lags - 1)  # platform grid
-    in_log = ((tp >= platform_log.t_s[0]) & (tp <= platform_log.t_s[-1])).astype(float)
-    measured = platform_log.measured(tp).astype(float)  # the log's gaps are filled, not measured: left out
-    count, covering, cov, var_p, var_t = (np.zeros(n_lags) for _ in range(5))
-    n_total = 0.0  # samples on the camera grid, both pixel axes
-    for tr in tracks:
-        j = np.clip(np.rint((scale * tr.t - s0) / GRID_DT).astype(int), 0, n - 1)
-        mT = np.zeros(n)
-        mT[j] = 1.0
-        n_total += 2 * mT.sum()
-        covering += 2 * np.rint(correlate(in_log, mT, mode="valid", method="fft"))
-        pred = tr.predict(platform_log, tp)
-        for c in range(2):
-            T = np.zeros(n)
-            T[j] = tr.uv[:, c]
-            k, cv, vp, vt = _masked_stats(pred[:, c], measured, T, mT)
-            count += k
-            cov, var_p, var_t = cov + k * cv, var_p + k * vp, var_t + k * vt
-    # the peak is sought wherever the log covers half the video; whether it covers enough there is
-    # checked at the peak (check_coverage, the caller): restricting the search to lags covering 90 %
-    # put a log starting 1 s into a 5 s video at the edge of those lags, 533 ms off, and aligned it
-    valid = covering >= MIN_SEARCH_COVER * n_total
-    best_s = centre_s - search_s + GRID_DT * int(np.argmax(covering))
-
-    def fail(message: str):
-        """The coverage DataError when no lag covers MIN_COVER of the video (then the log's extent
-        is the problem, said with the best-covering offset's interval), else StageError(message)."""
-        if covering.max() < MIN_COVER * n_total:
-            check_coverage(platform_log, s0 / scale, (s0 + (n - 1) * GRID_DT) / scale, best_s, drift_ppm, MIN_COVER)
-        return StageError(f"{platform_log.label()}: {message}")
-
-    if not valid.any():
-        raise fail(f"the log covers the video at no offset within {centre_s:g} ± {search_s:g} s ([alignment] "
-                   "offset_s, search_s)")
-    r = np.where(valid, cov / np.sqrt(np.maximum(var_p * var_t, 1e-300)), -np.inf)
-    peak = int(np.argmax(r))
-    motion = float(np.sqrt(var_p[peak] / count[peak]))  # per pixel axis, pooled over tracks
-    if motion < MIN_MOTION_PX:
-        raise fail(f"the logged platform motion moves the pivot/deck markers only {motion:.2f} px rms in the images "
-                   f"(< {MIN_MOTION_PX:g} px): too weak to align on; set [alignment] method = \"manual\"")
-    ratio = _sidelobe_ratio(r, peak)
-    if r[peak] < MIN_PEAK or ratio > AMBIGUOUS_RATIO:
-        raise fail(f"no clear clock offset (correlation peak {r[peak]:.2f}, second peak {ratio:.0%} of it) within "
-                   f"{centre_s:g} ± {search_s:g} s; the excitation is too weak or too periodic to align on: set "
-                   "[alignment] method = \"manual\"")
-    offset = centre_s - search_s + GRID_DT * (peak + _parabola(r, peak))
-    return _Coarse(float(offset), float(r[peak]), float(ratio), motion)
-
-
-def _parabola(r: np.ndarray, i: int) -> float:
-    """Sub-sample shift (-0.5..0.5) of the maximum of a parabola through r[i-1], r[i], r[i+1]."""
-    if i == 0 or i == r.size - 1 or not np.all(np.isfinite(r[i - 1:i + 2])):
-        return 0.0
-    a, b, c = r[i - 1], r[i], r[i + 1]
-    den = a - 2 * b + c
-    return float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) if den < 0 else 0.0
-
-
-def _sidelobe_ratio(r: np.ndarray, peak: int) -> float:
-    """Highest correlation outside the main lobe over the peak's (0 when there is none).
-
-    The lobe runs from the peak down past half of it to the next local minimum on each
-    side, so that small ripples near the top do not count as a second peak.
-    """
-    half = 0.5 * r[peak]
-    lo, hi = peak, peak
-    while lo > 0 and (r[lo - 1] > half or r[lo - 1] <= r[lo]):
-        lo -= 1
-    while hi < r.size - 1 and (r[hi + 1] > half or r[hi + 1] <= r[hi]):
-        hi += 1
-    outside = np.concatenate([r[:lo], r[hi + 1:]])
-    outside = outside[np.isfinite(outside)]
-    return float(max(0.0, outside.max()) / r[peak]) if outside.size else 0.0
 
 
 class _PixelModel:
@@ -362,7 +243,7 @@ def _on_intra_timing(tracks: list[_Track], predicted: np.ndarray) -> list[_Track
     return [dataclasses.replace(tr, uv=uv[a:b]) for tr, a, b in zip(tracks, bounds[:-1], bounds[1:])]
 
 
-def _refine(tracks: list[_Track], platform_log: PlatformLog, coarse: _Coarse,
+def _refine(tracks: list[_Track], platform_log: PlatformLog, coarse: Coarse,
             drift_ppm: float) -> tuple[AlignmentResult, np.ndarray]:
     """Robust least squares on the pixel residuals from the coarse offset (soft_l1, x_scale="jac");
     and the fitted pixels (N, 2) of all tracks' samples in order."""
