@@ -30,6 +30,7 @@ import pandas as pd
 
 from calibration.io import SIZE_GUESSED, CameraCalibration
 from pipeline.errors import DataError
+from pipeline.log_once import warn_once
 from pipeline.png_decode import decode_png
 from pipeline.session import Camera
 
@@ -108,6 +109,21 @@ def frame_index(camera: Camera, frame_interval_s: float) -> pd.DataFrame:
     For a video without timestamps the count is the container's (a truncated video then
     yields fewer frames; iteration reports the shortfall).
     """
+    index = _frame_index(camera, frame_interval_s)
+    _note_dropped(camera, index["frame"].to_numpy())
+    return index
+
+
+def _note_dropped(camera: Camera, counters: np.ndarray) -> None:
+    """One INFO line per camera when its frame counters have gaps (dropped frames: gaps in time)."""
+    missing = int(counters[-1] - counters[0] + 1 - counters.size) if counters.size else 0
+    if missing > 0:
+        warn_once(log, ("dropped", camera.name, str(camera.source), missing),
+                  "camera '%s': %d frame counter(s) missing between %d and %d: dropped frames, left as gaps in time",
+                  camera.name, missing, int(counters[0]), int(counters[-1]), level=logging.INFO)
+
+
+def _frame_index(camera: Camera, frame_interval_s: float) -> pd.DataFrame:
     kind = _source_kind(camera)
     ts = _read_timestamps(camera.timestamps) if camera.timestamps is not None else None
     if kind == "png":

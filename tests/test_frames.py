@@ -30,9 +30,11 @@ def _png_camera(folder: Path, images, counters, timestamps=None) -> Camera:
     return Camera(name="cam0", source=folder, timestamps=ts)
 
 
-def test_png_counters_and_default_times(tmp_path):
+def test_png_counters_and_default_times(tmp_path, caplog):
     cam = _png_camera(tmp_path / "cam0", _frames(4), [0, 1, 3, 4])  # frame 2 dropped
-    frames = list(open_frames(cam, 0.05))
+    with caplog.at_level(logging.INFO):
+        frames = list(open_frames(cam, 0.05))
+    assert "camera 'cam0': 1 frame counter(s) missing between 0 and 4: dropped frames" in caplog.text
     assert [f.counter for f in frames] == [0, 1, 3, 4]
     np.testing.assert_allclose([f.t_s for f in frames], [0.0, 0.05, 0.15, 0.20])  # a gap, not a shift
     assert all(f.error is None for f in frames)
