@@ -19,6 +19,7 @@ import pandas as pd
 from scipy.ndimage import gaussian_filter1d
 
 from pipeline.errors import DataError
+from pipeline.log_once import warn_once
 
 log = logging.getLogger(__name__)
 
@@ -187,9 +188,10 @@ def filled_gaps(platform_log: PlatformLog) -> PlatformLog:
         times.append(inside)
     gaps = tuple((float(t[i]), float(t[i + 1])) for i in starts)
     longest = max(gaps, key=lambda g: g[1] - g[0])
-    log.warning("%s: %d gap(s) in the log, %.3f s in all (longest %.3f s from t_s %.3f): filled by a cubic through "
-                "the log on either side; the alignment leaves them out", platform_log.label(), len(gaps),
-                sum(b - a for a, b in gaps), longest[1] - longest[0], longest[0])
+    warn_once(log, ("log gaps", platform_log.label(), gaps),  # every stage reads the log: said once
+              "%s: %d gap(s) in the log, %.3f s in all (longest %.3f s from t_s %.3f): filled by a cubic through "
+              "the log on either side; the alignment leaves them out", platform_log.label(), len(gaps),
+              sum(b - a for a, b in gaps), longest[1] - longest[0], longest[0])
     order = np.argsort(np.concatenate(times), kind="stable")
     column = lambda parts: np.concatenate(parts)[order]  # noqa: E731
     return PlatformLog(column(times), *(column(values[c]) for c in CHANNELS), path=platform_log.path, gaps=gaps)
