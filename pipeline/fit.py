@@ -258,10 +258,10 @@ def _restart(problem: _Problem, x0: np.ndarray, counts: dict, ftol: float):
 
 
 def _other_basins(problem: _Problem, res, platform_log: PlatformLog | None, counts: dict):
-    """Look for other minima; keep the lowest cost and widen the std by the minima's spread.
+    """Look for other minima; keep the first unless one is clearly lower; widen the std by their spread.
 
     A long, weakly damped record can leave the damping in a flat valley with more than one
-    minimum (the sea5 sample: two, 0.76 apart in a cost of 1011, 2.5 std apart in ψ1's
+    minimum (the sea5 sample: three within 3.3 of a cost of 1011, up to 2.5 std apart in ψ1's
     damping), and which one the solver reaches is decided by tiny input differences. So the
     solver restarts from the solution +- RESTART_STD std along the covariance's longest axis
     (in x_scale units). c2, the mean squared std_ratio_to_white, turns a cost difference of
