@@ -130,11 +130,7 @@ def _platform_tracks(session, tracks: pd.DataFrame, calibrations) -> list[_Track
 
 def _clip_tracks(tracks: list[_Track], covered: tuple[float, float]) -> list[_Track]:
     """The tracks restricted to the camera-clock interval the log covers."""
-    out = []
-    for tr in tracks:
-        keep = (tr.t >= covered[0]) & (tr.t <= covered[1])
-        out.append(dataclasses.replace(tr, t=tr.t[keep], uv=tr.uv[keep], picture=tr.picture[keep]))
-    return [tr for tr in out if tr.t.size >= MIN_SAMPLES]
+    return _kept(tracks, [(tr.t >= covered[0]) & (tr.t <= covered[1]) for tr in tracks])
 
 
 def _measured_samples(tracks: list[_Track], platform_log: PlatformLog, offset_s: float,
@@ -143,11 +139,14 @@ def _measured_samples(tracks: list[_Track], platform_log: PlatformLog, offset_s:
     GAP_MARGIN_S) falls in a filled gap of the log: there the log was not measured."""
     if not platform_log.gaps:
         return tracks
-    out = []
-    for tr in tracks:
-        tp = platform_time(tr.t, offset_s, drift_ppm)
-        keep = platform_log.measured(tp - GAP_MARGIN_S) & platform_log.measured(tp + GAP_MARGIN_S)
-        out.append(dataclasses.replace(tr, t=tr.t[keep], uv=tr.uv[keep], picture=tr.picture[keep]))
+    tps = [platform_time(tr.t, offset_s, drift_ppm) for tr in tracks]
+    return _kept(tracks, [platform_log.measured(tp - GAP_MARGIN_S) & platform_log.measured(tp + GAP_MARGIN_S)
+                          for tp in tps])
+
+
+def _kept(tracks: list[_Track], keeps: list[np.ndarray]) -> list[_Track]:
+    """Each track's samples where its mask (n_k,) is True; tracks left with fewer than MIN_SAMPLES dropped."""
+    out = [dataclasses.replace(tr, t=tr.t[k], uv=tr.uv[k], picture=tr.picture[k]) for tr, k in zip(tracks, keeps)]
     return [tr for tr in out if tr.t.size >= MIN_SAMPLES]
 
 

@@ -226,31 +226,32 @@ def _counted(jacobian, bar):
 
 
 def _solve_passes(problem: _Problem, bar):
-    x, bounds = problem.x0, problem.bounds
-    d = problem.data
+    x, d = problem.x0, problem.data
     counts = {"nfev": 0, "njev": 0, "n_simulations": 0}
     if d.t[-1] - d.t[0] > 2 * COARSE_WINDOW_S:
         short = d.t <= d.t[0] + COARSE_WINDOW_S
         coarse = _Problem(problem.params, problem.table, problem.motion, FitData(d.t[short], d.y[short], d.w[short]),
                           problem.clock, problem.pool, problem.prior_deg)
-        first = least_squares(coarse.residuals, x, jac=_counted(coarse.jacobian, bar), bounds=bounds, method="trf",
-                              loss="soft_l1", f_scale=F_SCALE, x_scale=problem.x_scale, ftol=COARSE_FTOL)
+        first = _robust_solve(coarse, x, _counted(coarse.jacobian, bar), COARSE_FTOL)
         x = first.x
         counts = {"nfev": first.nfev, "njev": first.njev or 0, "n_simulations": coarse.n_simulations}
-    res = least_squares(problem.residuals, x, jac=_counted(problem.jacobian, bar), bounds=bounds, method="trf",
-                        loss="soft_l1",
-                        f_scale=F_SCALE, x_scale=problem.x_scale, ftol=FTOL)
+    res = _robust_solve(problem, x, _counted(problem.jacobian, bar), FTOL)
     counts = {"nfev": counts["nfev"] + res.nfev, "njev": counts["njev"] + (res.njev or 0),
               "n_simulations": counts["n_simulations"] + problem.n_simulations}
     return problem, res, counts
 
 
-def _restart(problem: _Problem, x0: np.ndarray, counts: dict, ftol: float):
-    """One full-window solve from x0 (clipped into the bounds); its evaluations added to counts."""
+def _robust_solve(problem: _Problem, x0: np.ndarray, jac, ftol: float):
+    """The fit's one solver call: bounded trf with the soft_l1 loss from x0 (clipped into the bounds)."""
     lower, upper = problem.bounds
+    return least_squares(problem.residuals, np.clip(x0, lower, upper), jac=jac, bounds=(lower, upper), method="trf",
+                         loss="soft_l1", f_scale=F_SCALE, x_scale=problem.x_scale, ftol=ftol)
+
+
+def _restart(problem: _Problem, x0: np.ndarray, counts: dict, ftol: float):
+    """One full-window solve from x0; its evaluations added to counts."""
     before = problem.n_simulations
-    res = least_squares(problem.residuals, np.clip(x0, lower, upper), jac=problem.jacobian, bounds=(lower, upper),
-                        method="trf", loss="soft_l1", f_scale=F_SCALE, x_scale=problem.x_scale, ftol=ftol)
+    res = _robust_solve(problem, x0, problem.jacobian, ftol)
     counts["nfev"] += res.nfev
     counts["njev"] += res.njev or 0
     counts["n_simulations"] += problem.n_simulations - before
