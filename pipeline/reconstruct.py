@@ -22,7 +22,9 @@ from pipeline.model.geometry import rig_points
 from pipeline.platform_log import PlatformLog
 from pipeline.reconstruct_inputs import (PlatformPose, Timeline, build_timeline, clock_std, measurement_rows,
                                          pixel_noise_guess, usable_alignment)
-from pipeline.reconstruct_std import board_corners, camera_gains, parameter_cov, unstated_uncertainty
+from pipeline.reconstruct_bias import predicted_pixels, slow_error_sigma, slow_error_std, slow_residuals, stacked
+from pipeline.reconstruct_std import (board_corners, camera_gains, parameter_cov, pixel_covariances,
+                                      unstated_uncertainty)
 from pipeline.reconstruct_std import calibration_std as calibration_std_of
 from pipeline.reconstruct_std import timing_std
 from pipeline.session import ANGLES, Session
@@ -32,12 +34,13 @@ from pipeline.ukf_model import ROLES, MarkerProjector, StateLayout, initial_angl
 log = logging.getLogger(__name__)
 
 ANGLE_COLUMNS = [f"{a}_deg" for a in ANGLES]
-STD_COLUMNS = [f"{a}_std_deg" for a in ANGLES]  # total: sqrt(std_filter^2 + std_calib^2)
+STD_COLUMNS = [f"{a}_std_deg" for a in ANGLES]  # total: the four parts below in quadrature
 FILTER_STD_COLUMNS = [f"{a}_std_filter_deg" for a in ANGLES]  # extension: the smoother's own std
 CALIB_STD_COLUMNS = [f"{a}_std_calib_deg" for a in ANGLES]  # extension: the calibration's share
 TIMING_STD_COLUMNS = [f"{a}_std_timing_deg" for a in ANGLES]  # extension: the clock alignment's share
+SLOW_STD_COLUMNS = [f"{a}_std_slow_deg" for a in ANGLES]  # extension: the tracker's slow errors' share
 CONTRACT_COLUMNS = ["t_s", *ANGLE_COLUMNS, *STD_COLUMNS, "status"]
-COLUMNS = [*CONTRACT_COLUMNS, *FILTER_STD_COLUMNS, *CALIB_STD_COLUMNS, *TIMING_STD_COLUMNS]
+COLUMNS = [*CONTRACT_COLUMNS, *FILTER_STD_COLUMNS, *CALIB_STD_COLUMNS, *TIMING_STD_COLUMNS, *SLOW_STD_COLUMNS]
 
 Q_PIVOT = 0.05  # m^2/s^3, white acceleration of A: sea-state 6 roll moves a 2.2 m boom tip by ~0.3 m²/s² rms
 TUNE_EVENTS = 200  # events used to tune the noise (about 3 s of two cameras)
@@ -138,29 +141,37 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
         boards = [board_corners(session, c) for c in cameras]
         covs = [parameter_cov(calibrations[c], b) for c, b in zip(cameras, boards)]
         _warn_unstated(calibrations, boards)
-    std_calib, std_timing = _systematic_std(h, xs[e], A_nom[e], rows, len(cameras), setup.sigma_px, covs, pose, A_S,
-                                            timeline.grid_t, alignment)
-    return _results(timeline, xs, Ps, (std_calib, std_timing), A_nom, layout, session, has_payload, pose, info)
-
-
-def _systematic_std(h: MarkerProjector, x, A, rows: pd.DataFrame, n_cameras: int, sigma_px, covs, pose, A_S, t,
-                    alignment) -> tuple[np.ndarray, np.ndarray]:
-    """The calibration's and the clock alignment's shares of the std, each (N, n_angles) rad (zero when
-    not asked for (covs None) or without a platform log), from one set of per-camera gains."""
-    zero = np.zeros((len(x), h.layout.n_angles))
-    if covs is None and not pose:
-        return zero, zero
-    cam_roles = [np.unique(rows.loc[rows["cam"] == c, "role"].to_numpy()) for c in range(n_cameras)]
+    cam_roles = [np.unique(rows.loc[rows["cam"] == c, "role"].to_numpy()) for c in range(len(cameras))]
     cam_roles = [r[r < 2] for r in cam_roles]  # hook, payload: the pivot does not carry the angles
+    tracks_order = [(c, int(r)) for c, roles in enumerate(cam_roles) for r in roles]  # as the gains stack them
+    slow = slow_residuals(h, xs, A_nom, timeline, tracks_order, session.frame_interval_s)
+    std_parts, info["slow_error_px"] = _systematic_std(h, xs[e], A_nom[e], cam_roles, setup.sigma_px, covs, pose,
+                                                       A_S, timeline.grid_t, alignment, slow)
+    return _results(timeline, xs, Ps, std_parts, A_nom, layout, session, has_payload, pose, info)
+
+
+def _systematic_std(h: MarkerProjector, x, A, cam_roles: list[np.ndarray], sigma_px, covs, pose, A_S, t, alignment,
+                    slow: tuple[np.ndarray, np.ndarray]) -> tuple[tuple[np.ndarray, ...], float]:
+    """The calibration's, the clock alignment's and the tracker's slow errors' shares of the std, each
+    (N, n_angles) rad (calibration zero when not asked for (covs None), clock zero without a platform
+    log, slow tracking zero unless the calibrations are exact), from one set of per-camera gains; and the
+    cameras' slow disagreement sigma_b (px, reconstruct_bias)."""
     gains = camera_gains(h, x, A, cam_roles, sigma_px)
-    std_calib, std_timing = zero, zero
-    if covs is not None:
-        std_calib = calibration_std_of(h, x, A, cam_roles, gains, covs)
-        log.info("reconstruct: calibration std (rms, deg) %s", np.round(np.degrees(np.sqrt(np.mean(std_calib**2, 0))), 4))
+    pixel_covs = pixel_covariances(h, x, A, cam_roles, covs) if covs is not None else None
+    H, G, C = stacked(gains, pixel_covs)
+    sigma_b = slow_error_sigma(*slow, H, G, C)
+    exact = C is None or not C.any()  # else the disagreement holds the calibrations' errors too (reconstruct_bias)
+    std_slow = slow_error_std(G, sigma_b if exact else 0.0)
+    std_calib = calibration_std_of(gains, pixel_covs) if covs is not None else np.zeros_like(std_slow)
+    std_timing = np.zeros_like(std_slow)
     if pose:
         std_timing = timing_std(h, x, A, pose.suspension_rate(A_S, t), cam_roles, gains, clock_std(alignment, t))
-        log.info("reconstruct: clock alignment std (rms, deg) %s", np.round(np.degrees(np.sqrt(np.mean(std_timing**2, 0))), 4))
-    return std_calib, std_timing
+    rms = {name: np.round(np.degrees(np.sqrt(np.mean(s**2, 0))), 4)
+           for name, s in (("calibration", std_calib), ("clock alignment", std_timing), ("slow tracking", std_slow))}
+    log.info("reconstruct: std (rms, deg) of the %s; the cameras' slow disagreement beyond the calibrations' %.3f px "
+             "(%s)", "; ".join(f"{k} {v}" for k, v in rms.items()), sigma_b,
+             "exact calibrations: the tracker's slow errors" if exact else "not added: the calibration term covers it")
+    return (std_calib, std_timing, std_slow), sigma_b
 
 
 LAG_PASSES = 3  # filter passes at most to measure and take out the picture lags
@@ -185,10 +196,7 @@ def _on_intra_timing(setup: FilterSetup, timeline: Timeline, rows: pd.DataFrame,
         xs, Ps = smooth(run)
         if done == LAG_PASSES:
             break
-        # build_timeline makes each group of consecutive rows, so the groups' pixels are the rows'
-        predicted = np.concatenate([setup.h(xs[g.event][None], setup.A_nom[g.event], g.cam, g.roles)[0]
-                                    .reshape(-1, 2) for g in timeline.groups])
-        lags, velocity = lags_to_take_out(rows, predicted)
+        lags, velocity = lags_to_take_out(rows, predicted_pixels(setup.h, xs, setup.A_nom, timeline.groups))
         if not lags:
             break
         rows = on_intra_timing(rows, velocity, lags)
@@ -287,8 +295,9 @@ def _warn_unstated(calibrations: dict[str, CameraCalibration], boards: list) -> 
 
 def _results(timeline: Timeline, xs, Ps, std_parts, A_nom, layout: StateLayout, session, has_payload, pose,
              info):
-    """Grid-row DataFrames and world-frame arrays from the smoothed states; std_parts: the calibration's
-    and the clock alignment's std, each (N, n_angles) rad, independent of the filter's and each other.
+    """Grid-row DataFrames and world-frame arrays from the smoothed states; std_parts: the calibration's,
+    the clock alignment's and the slow tracking errors' std, each (N, n_angles) rad, independent of the
+    filter's and each other.
 
     Grid rows the platform log does not reach are left empty (NaN angles and std, status
     bridged): there A(t) is the log's end pose held, and the angles measured from it are
@@ -297,18 +306,18 @@ def _results(timeline: Timeline, xs, Ps, std_parts, A_nom, layout: StateLayout, 
     rig = session.rig
     e = timeline.grid_event
     x, std = xs[e], np.sqrt(np.einsum("nii->ni", Ps[e]))
-    q, q_std, q_filter, q_calib, q_timing = (np.full((len(e), 4), np.nan) for _ in range(5))
+    q, q_std, q_filter, q_calib, q_timing, q_slow = (np.full((len(e), 4), np.nan) for _ in range(6))
     q[:, : layout.n_angles] = x[:, layout.angles]
     q_filter[:, : layout.n_angles] = std[:, layout.angles]
-    q_calib[:, : layout.n_angles], q_timing[:, : layout.n_angles] = std_parts
-    q_std[:, : layout.n_angles] = np.sqrt(std[:, layout.angles] ** 2 + std_parts[0] ** 2 + std_parts[1] ** 2)
+    q_calib[:, : layout.n_angles], q_timing[:, : layout.n_angles], q_slow[:, : layout.n_angles] = std_parts
+    q_std[:, : layout.n_angles] = np.sqrt(std[:, layout.angles] ** 2 + sum(part**2 for part in std_parts))
     off_log = ~pose.covers(timeline.grid_t) if pose else np.zeros(len(e), bool)
     if off_log.any():
         first, last = timeline.grid_t[off_log].min(), timeline.grid_t[off_log].max()
         warn_once(log, ("off log", str(session.path), int(off_log.sum()), round(first, 3), round(last, 3)),
                   "reconstruct: %d frame times (%.3f to %.3f s) lie outside the platform log: their angles are left "
                   "empty (NaN, status bridged)", int(off_log.sum()), first, last)
-        for arr in (q, q_std, q_filter, q_calib, q_timing):
+        for arr in (q, q_std, q_filter, q_calib, q_timing, q_slow):
             arr[off_log] = np.nan
     A = A_nom[e] + (x[:, layout.offset] if layout.pivot else 0.0)
     M, K = rig_points(A, np.nan_to_num(q), rig.main_cable_m, rig.link_cable_m if has_payload else None)
@@ -319,6 +328,7 @@ def _results(timeline: Timeline, xs, Ps, std_parts, A_nom, layout: StateLayout, 
     angles[FILTER_STD_COLUMNS] = np.degrees(q_filter)
     angles[CALIB_STD_COLUMNS] = np.degrees(q_calib)
     angles[TIMING_STD_COLUMNS] = np.degrees(q_timing)
+    angles[SLOW_STD_COLUMNS] = np.degrees(q_slow)
     aligned = angles.copy()
     roll_pitch = np.degrees(pose(timeline.grid_t)[:, :2]) if pose else np.zeros((len(e), 2))
     roll_pitch[off_log] = np.nan

@@ -161,8 +161,9 @@ def board_corners(session: Session, camera: str) -> np.ndarray | None:
 
 
 def camera_gains(h: MarkerProjector, x: np.ndarray, A: np.ndarray, cam_roles: list[np.ndarray],
-                 sigma_px: np.ndarray) -> list[tuple[int, np.ndarray]]:
-    """Per camera c with roles: (c, G_c (N, a, m_c)), the least-squares gain of its pixels on the angles.
+                 sigma_px: np.ndarray) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """Per camera c with roles: (c, G_c (N, a, m_c), H_c (N, m_c, a)): the least-squares gain of its
+    pixels on the angles and their sensitivity to the angles.
 
     G_c = (H' W H + L)^-1 H_c' W_c over all cameras' H (see the module docstring): a systematic
     pixel shift dz_c of camera c moves the angles by G_c dz_c.
@@ -181,30 +182,35 @@ def camera_gains(h: MarkerProjector, x: np.ndarray, A: np.ndarray, cam_roles: li
         Z = h(X.reshape(-1, lay.n), A_rep, c, roles).reshape(N, 1 + a, -1)
         H = np.swapaxes(Z[:, 1:] - Z[:, :1], 1, 2) / FD_STEP_RAD  # (N, m_c, a)
         info += np.einsum("nma,nmb->nab", H, H) / sigma_px[c] ** 2
-        weighted.append((c, H / sigma_px[c] ** 2))
+        weighted.append((c, H))
     info_inv = np.linalg.inv(info)
-    return [(c, np.einsum("nab,nmb->nam", info_inv, HW)) for c, HW in weighted]
+    return [(c, np.einsum("nab,nmb->nam", info_inv, H) / sigma_px[c] ** 2, H) for c, H in weighted]
 
 
-def calibration_std(h: MarkerProjector, x: np.ndarray, A: np.ndarray, cam_roles: list[np.ndarray],
-                    gains: list[tuple[int, np.ndarray]], param_covs: list[np.ndarray]) -> np.ndarray:
-    """Per-frame std (N, a) rad of the angles from the cameras' calibration errors.
-
-    x (N, n) smoothed states, A (N, 3) nominal suspension points; cam_roles[c] (k_c,) the
-    roles camera c measures; gains: :func:`camera_gains` of the same frames; param_covs[c] (15, 15).
-    Cameras err independently: Cov(q) = sum_c G_c C_c G_c'.
-    """
-    N = len(x)
-    cov = np.zeros((N, h.layout.n_angles, h.layout.n_angles))
-    for c, G in gains:
-        roles = cam_roles[c]
+def pixel_covariances(h: MarkerProjector, x: np.ndarray, A: np.ndarray, cam_roles: list[np.ndarray],
+                      param_covs: list[np.ndarray]) -> dict[int, np.ndarray]:
+    """Per camera c with roles: C_c (N, m_c, m_c) px^2, its markers' pixel covariance from its
+    calibration parameters' covariance param_covs[c] (15, 15), at the states x (N, n)."""
+    N, out = len(x), {}
+    for c, roles in enumerate(cam_roles):
+        if len(roles) == 0:
+            continue
         R, t = h.poses[c]
         P = h.points(x, A)[:, roles, :].reshape(-1, 3)
         if h.sphere_correction:
             P = sphere_image_centre(R, t, P, np.tile(h.radii[roles], N))
         Jc = _projection_jacobian(h.cals[c], P).reshape(N, 2 * len(roles), 15)
-        C = np.einsum("nmp,pq,nlq->nml", Jc, param_covs[c], Jc)  # pixel covariance (N, m_c, m_c)
-        cov += np.einsum("nam,nml,nbl->nab", G, C, G)
+        out[c] = np.einsum("nmp,pq,nlq->nml", Jc, param_covs[c], Jc)
+    return out
+
+
+def calibration_std(gains: list[tuple[int, np.ndarray, np.ndarray]], pixel_covs: dict[int, np.ndarray]) -> np.ndarray:
+    """Per-frame std (N, a) rad of the angles from the cameras' calibration errors.
+
+    gains: :func:`camera_gains`; pixel_covs: :func:`pixel_covariances` of the same frames.
+    Cameras err independently: Cov(q) = sum_c G_c C_c G_c'.
+    """
+    cov = sum(np.einsum("nam,nml,nbl->nab", G, pixel_covs[c], G) for c, G, _ in gains)
     return np.sqrt(np.einsum("naa->na", cov))
 
 
@@ -219,7 +225,7 @@ def timing_std(h: MarkerProjector, x: np.ndarray, A: np.ndarray, A_rate: np.ndar
     """
     step = FD_STEP_M / np.maximum(np.linalg.norm(A_rate, axis=1, keepdims=True), 1e-12)  # s, per frame
     dq_dt = np.zeros((len(x), h.layout.n_angles))
-    for c, G in gains:
+    for c, G, _ in gains:
         dz = (h(x, A + A_rate * step, c, cam_roles[c]) - h(x, A, c, cam_roles[c])) / step  # (N, m_c) px/s
         dq_dt += np.einsum("nam,nm->na", G, dz)
     return np.abs(dq_dt) * clock_std_s[:, None]

@@ -104,4 +104,29 @@ def test_two_colour_cameras_with_estimated_calibration(colour):
     """
     session, tracks, _ = colour
     cals = {c.name: calibrate_camera(session, c) for c in session.cameras}
-    assert_reconstruction_ok(session, reconstruct(session, tracks, cals), 0.1, max_ratio=3.0)
+    rec = reconstruct(session, tracks, cals)
+    assert_reconstruction_ok(session, rec, 0.1, max_ratio=3.0)
+    # estimated calibrations: the cameras' disagreement is mostly theirs, so no slow-tracking share
+    assert rec.info["slow_error_px"] > 0 and (rec.angles[[f"{a}_std_slow_deg" for a in ANGLES]] == 0).all().all()
+
+
+def test_slow_tracking_errors_measured_and_in_the_std(colour):
+    """Every track offset by its own constant N(0, 0.15 px) per axis, exact calibrations, six draws:
+    the cameras' disagreement gives sigma_b (0.157 px pooled) and the std covers the angles'
+    errors (ensemble std / RMSE 1.26 / 1.07 / 1.20 / 1.62). One draw is four degrees of freedom
+    of disagreement, hence the pooling."""
+    session, tracks, cals = colour
+    sigmas, rmse, std = [], [], []
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        biased = tracks.copy()
+        for idx in biased.groupby(["camera", "marker"]).groups.values():
+            biased.loc[idx, ["u_px", "v_px"]] += rng.normal(0.0, 0.15, 2)
+        rec = reconstruct(session, biased, cals, calibration_std=False)
+        r, ratio, _, _ = _scores(session, rec)
+        sigmas.append(rec.info["slow_error_px"])
+        rmse.append(r)
+        std.append(ratio * r)
+    assert np.sqrt(np.mean(np.square(sigmas))) == pytest.approx(0.15, rel=0.25)
+    ensemble = np.sqrt(np.mean(np.square(std), axis=0) / np.mean(np.square(rmse), axis=0))
+    assert np.all((ensemble > 0.6) & (ensemble < 2.0)), ensemble

@@ -1,0 +1,120 @@
+"""The tracker's slow pixel errors, measured where the cameras disagree: a share of the angles' std.
+
+The filter's std covers the tracker's white noise. A marker's tracked centre also errs
+slowly: its shading, a cable at its rim, the background behind it, a codec's smearing move
+it by a few hundredths of a pixel for seconds at a time (synthetic renders: per-track means
+of 0.02-0.06 px, lag-1 correlations of 0.2-0.7; docs/reconstruction.md). The smoother cannot
+average such errors away. With exact calibrations they left the std 25-45 % short of the
+error on two free-swing ensembles (within 2 std: 73-91 %).
+
+Part of a slow error moves the angles (the rig can be posed to fit it); the rest leaves the
+cameras disagreeing, which the smoothed residuals show. Model: every track axis (camera x
+marker x u/v) errs by its own slow b ~ N(0, sigma_b^2). Per grid frame, with the stacked
+gains G (a, m) and sensitivities H (m, a) of reconstruct_std.camera_gains and P = I - H G
+(the part of a pixel shift no pose of the rig absorbs), the residuals averaged over WINDOW_S
+have E |rbar|^2 = sigma_b^2 tr(P'P) + tr(P C P') + w, where C is the calibration's pixel
+covariance (its disagreement is the calibration term's, not the tracker's) and w the window
+means' share of the white noise. sigma_b^2 is pooled over the record; the angles' share is
+then sigma_b^2 G G'. One camera leaves no disagreement to measure (tr(P'P) ~ 0): zero.
+
+The share is added only where the calibrations are exact (C = 0: a calibration file stating no
+uncertainty, as a synthetic or externally surveyed one does). With estimated calibrations the
+disagreement is mostly theirs and not isotropic: on a 320 x 240 round trip the cameras
+disagreed 3x more than the calibrations' covariance predicts while the angles' errors were
+half their calibration std, and spreading that excess over the angles made the std 2.5-8.5x
+the error. There sigma_b is logged, and the calibration term (somewhat large in the angles'
+directions, docs/benchmarks.md) covers the tracker's slow errors on the ensembles.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.ukf_model import MarkerProjector
+
+WINDOW_S = 1.0  # residuals averaged over this: longer than the white noise's reach, shorter than a swing's drift
+RESIDUAL_CUT = 5.0  # residuals beyond this many robust sigmas of their track (gated blobs) are left out
+MIN_FILL = 0.3  # a window holding fewer of its expected rows gives no mean
+MIN_DOF_PER_FRAME = 0.5  # mean tr(P'P) below this: the cameras cannot disagree (one camera)
+
+
+def predicted_pixels(h: MarkerProjector, xs: np.ndarray, A_nom: np.ndarray, groups: list) -> np.ndarray:
+    """(R, 2) px: the pixels of every group's markers at the smoothed states xs (E, n), in the
+    groups' order (build_timeline makes each group of consecutive measurement rows)."""
+    return np.concatenate([h(xs[g.event][None], A_nom[g.event], g.cam, g.roles)[0].reshape(-1, 2) for g in groups])
+
+
+def slow_residuals(h: MarkerProjector, xs: np.ndarray, A_nom: np.ndarray, timeline, tracks: list[tuple[int, int]],
+                   frame_interval_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Window means of each track's smoothed residuals at the grid times, and their white share.
+
+    tracks: (camera, role) in the order the gains stack them. Returns rbar (N, 2T) px (u, v
+    per track; NaN where the window holds too few rows) and w (N, 2T) px^2: the track's robust
+    residual variance over the window's row count.
+    """
+    uv = np.concatenate([g.z.reshape(-1, 2) for g in timeline.groups])
+    residual = uv - predicted_pixels(h, xs, A_nom, timeline.groups)
+    cam = np.concatenate([np.full(len(g.roles), g.cam) for g in timeline.groups])
+    role = np.concatenate([g.roles for g in timeline.groups])
+    t = np.concatenate([np.full(len(g.roles), timeline.times[g.event]) for g in timeline.groups])
+    grid = timeline.grid_t
+    rbar, white = np.full((len(grid), 2 * len(tracks)), np.nan), np.full((len(grid), 2 * len(tracks)), np.nan)
+    expected = WINDOW_S / frame_interval_s
+    for j, (c, r) in enumerate(tracks):
+        sel = (cam == c) & (role == r)
+        for axis in (0, 1):
+            e, ts = residual[sel, axis], t[sel]
+            if len(e) < 3:
+                continue
+            mad = 1.4826 * np.median(np.abs(e - np.median(e)))
+            keep = np.abs(e - np.median(e)) <= RESIDUAL_CUT * max(mad, 1e-9)
+            e, ts = e[keep], ts[keep]
+            lo = np.searchsorted(ts, grid - WINDOW_S / 2, "left")
+            hi = np.searchsorted(ts, grid + WINDOW_S / 2, "right")
+            n = hi - lo
+            sums = np.concatenate([[0.0], np.cumsum(e)])
+            ok = n >= max(3, MIN_FILL * expected)
+            col = 2 * j + axis
+            rbar[ok, col] = (sums[hi[ok]] - sums[lo[ok]]) / n[ok]
+            white[ok, col] = mad**2 / n[ok]
+    return rbar, white
+
+
+def slow_error_sigma(rbar: np.ndarray, white: np.ndarray, H: np.ndarray, G: np.ndarray,
+                     C: np.ndarray | None) -> float:
+    """sigma_b (px) pooled over the frames where every track has a window mean.
+
+    rbar, white (N, m) from :func:`slow_residuals`; H (N, m, a), G (N, a, m) stacked over the
+    cameras in the same track order; C (N, m, m) the calibration's pixel covariance or None.
+    """
+    frames = np.isfinite(rbar).all(axis=1)
+    if not frames.any():
+        return 0.0
+    P = np.eye(H.shape[1])[None] - np.einsum("nma,nak->nmk", H[frames], G[frames])
+    dof = np.einsum("nij,nij->n", P, P)
+    if dof.mean() < MIN_DOF_PER_FRAME:
+        return 0.0
+    excess = np.sum(rbar[frames] ** 2, axis=1) - np.sum(white[frames], axis=1)
+    if C is not None:
+        excess -= np.einsum("nij,njk,nik->n", P, C[frames], P)
+    return float(np.sqrt(max(excess.sum(), 0.0) / dof.sum()))
+
+
+def stacked(gains: list[tuple[int, np.ndarray, np.ndarray]], pixel_covs: dict[int, np.ndarray] | None):
+    """H (N, m, a), G (N, a, m) and the block-diagonal C (N, m, m) or None, over the gains' cameras in order."""
+    H = np.concatenate([Hc for _, _, Hc in gains], axis=1)
+    G = np.concatenate([Gc for _, Gc, _ in gains], axis=2)
+    if pixel_covs is None:
+        return H, G, None
+    C = np.zeros((H.shape[0], H.shape[1], H.shape[1]))
+    start = 0
+    for c, Gc, _ in gains:
+        m = Gc.shape[2]
+        C[:, start:start + m, start:start + m] = pixel_covs[c]
+        start += m
+    return H, G, C
+
+
+def slow_error_std(G: np.ndarray, sigma_b: float) -> np.ndarray:
+    """Per-frame std (N, a) rad of the angles from independent slow pixel errors of sigma_b px: sqrt(diag(G G')) sigma_b."""
+    return sigma_b * np.sqrt(np.einsum("nam,nam->na", G, G))

@@ -1,0 +1,60 @@
+"""The tracker's slow errors from the cameras' disagreement (pipeline/reconstruct_bias.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.reconstruct_bias import slow_error_sigma, slow_error_std, stacked
+
+
+def _geometry(rng, n: int, m: int, a: int):
+    """Per frame a random sensitivity H (n, m, a) and its least-squares gain G (n, a, m)."""
+    H = rng.normal(size=(n, m, a))
+    G = np.linalg.solve(np.einsum("nma,nmb->nab", H, H), np.swapaxes(H, 1, 2))
+    return H, G
+
+
+def _residuals(H, G, shifts):
+    """What no pose absorbs of pixel shifts (n, m): P shifts, P = I - H G."""
+    return shifts - np.einsum("nma,nak,nk->nm", H, G, shifts)
+
+
+def test_sigma_recovered_from_the_disagreement_alone():
+    rng = np.random.default_rng(1)
+    H, G = _geometry(rng, 4000, 8, 4)  # two cameras, hook and payload, u and v; four angles
+    rbar = _residuals(H, G, rng.normal(0.0, 0.03, (4000, 8)))
+    assert slow_error_sigma(rbar, np.zeros_like(rbar), H, G, None) == pytest.approx(0.03, rel=0.05)
+
+
+def test_white_share_and_calibration_disagreement_are_taken_out():
+    rng = np.random.default_rng(2)
+    n, m = 4000, 8
+    H, G = _geometry(rng, n, m, 4)
+    A = rng.normal(size=(m, m)) * 0.01
+    C = np.tile(A @ A.T, (n, 1, 1))  # a calibration's correlated pixel covariance
+    shifts = rng.normal(0.0, 0.02, (n, m)) + rng.multivariate_normal(np.zeros(m), C[0], n)
+    rbar = _residuals(H, G, shifts + rng.normal(0.0, 0.01, (n, m)))
+    P = np.eye(m) - np.einsum("nma,nak->nmk", H, G)
+    white = 0.01**2 * np.einsum("nij,nij->ni", P, P)  # the white noise's variance in each residual, as measured there
+    assert slow_error_sigma(rbar, white, H, G, C) == pytest.approx(0.02, rel=0.1)
+    assert slow_error_sigma(rbar, white, H, G, None) > 0.03  # left in, the calibration's share would count
+
+
+def test_one_camera_has_no_disagreement_to_measure():
+    rng = np.random.default_rng(3)
+    H, G = _geometry(rng, 200, 4, 4)  # one camera: four pixels fix the four angles
+    rbar = rng.normal(0.0, 0.03, (200, 4))
+    assert slow_error_sigma(rbar, np.zeros_like(rbar), H, G, None) == 0.0
+
+
+def test_std_is_the_gain_times_sigma_and_stacking_keeps_camera_order():
+    rng = np.random.default_rng(4)
+    H, G = _geometry(rng, 5, 8, 4)
+    gains = [(0, G[:, :, :4], H[:, :4]), (1, G[:, :, 4:], H[:, 4:])]
+    covs = {0: np.tile(np.eye(4), (5, 1, 1)), 1: np.tile(2 * np.eye(4), (5, 1, 1))}
+    Hs, Gs, C = stacked(gains, covs)
+    np.testing.assert_array_equal(Hs, H)
+    np.testing.assert_array_equal(Gs, G)
+    assert np.allclose(np.diagonal(C, axis1=1, axis2=2), [1, 1, 1, 1, 2, 2, 2, 2])
+    np.testing.assert_allclose(slow_error_std(G, 0.05), 0.05 * np.sqrt((G**2).sum(axis=2)))
