@@ -22,7 +22,8 @@ from pipeline.model.geometry import rig_points
 from pipeline.platform_log import PlatformLog
 from pipeline.reconstruct_inputs import (PlatformPose, Timeline, build_timeline, clock_std, measurement_rows,
                                          pixel_noise_guess, usable_alignment)
-from pipeline.reconstruct_bias import predicted_pixels, slow_error_sigma, slow_error_std, slow_residuals, stacked
+from pipeline.reconstruct_bias import (SLOW_ERROR_PRIOR_PX, predicted_pixels, slow_error_sigma, slow_error_std,
+                                      slow_residuals, stacked)
 from pipeline.reconstruct_std import (board_corners, camera_gains, parameter_cov, pixel_covariances,
                                       unstated_uncertainty)
 from pipeline.reconstruct_std import calibration_std as calibration_std_of
@@ -159,7 +160,8 @@ def _systematic_std(h: MarkerProjector, x, A, cam_roles: list[np.ndarray], sigma
     gains = camera_gains(h, x, A, cam_roles, sigma_px)
     pixel_covs = pixel_covariances(h, x, A, cam_roles, covs) if covs is not None else None
     H, G, C = stacked(gains, pixel_covs)
-    sigma_b = slow_error_sigma(*slow, H, G, C)
+    measured = slow_error_sigma(*slow, H, G, C)
+    sigma_b = SLOW_ERROR_PRIOR_PX if measured is None else measured
     exact = C is None or not C.any()  # else the disagreement holds the calibrations' errors too (reconstruct_bias)
     std_slow = slow_error_std(G, sigma_b if exact else 0.0)
     std_calib = calibration_std_of(gains, pixel_covs) if covs is not None else np.zeros_like(std_slow)
@@ -168,9 +170,10 @@ def _systematic_std(h: MarkerProjector, x, A, cam_roles: list[np.ndarray], sigma
         std_timing = timing_std(h, x, A, pose.suspension_rate(A_S, t), cam_roles, gains, clock_std(alignment, t))
     rms = {name: np.round(np.degrees(np.sqrt(np.mean(s**2, 0))), 4)
            for name, s in (("calibration", std_calib), ("clock alignment", std_timing), ("slow tracking", std_slow))}
-    log.info("reconstruct: std (rms, deg) of the %s; the cameras' slow disagreement beyond the calibrations' %.3f px "
-             "(%s)", "; ".join(f"{k} {v}" for k, v in rms.items()), sigma_b,
-             "exact calibrations: the tracker's slow errors" if exact else "not added: the calibration term covers it")
+    log.info("reconstruct: std (rms, deg) of the %s; slow tracking errors %.3f px (%s; %s)",
+             "; ".join(f"{k} {v}" for k, v in rms.items()), sigma_b,
+             "assumed: one camera cannot disagree" if measured is None else "the cameras' disagreement",
+             "added: exact calibrations" if exact else "not added: the calibration term covers it")
     return (std_calib, std_timing, std_slow), sigma_b
 
 

@@ -15,7 +15,8 @@ gains G (a, m) and sensitivities H (m, a) of reconstruct_std.camera_gains and P 
 have E |rbar|^2 = sigma_b^2 tr(P'P) + tr(P C P') + w, where C is the calibration's pixel
 covariance (its disagreement is the calibration term's, not the tracker's) and w the window
 means' share of the white noise. sigma_b^2 is pooled over the record; the angles' share is
-then sigma_b^2 G G'. One camera leaves no disagreement to measure (tr(P'P) ~ 0): zero.
+then sigma_b^2 G G'. One camera leaves no disagreement to measure (tr(P'P) ~ 0): sigma_b is then
+SLOW_ERROR_PRIOR_PX.
 
 The share is added only where the calibrations are exact (C = 0: a calibration file stating no
 uncertainty, as a synthetic or externally surveyed one does). With estimated calibrations the
@@ -36,6 +37,11 @@ WINDOW_S = 1.0  # residuals averaged over this: longer than the white noise's re
 RESIDUAL_CUT = 5.0  # residuals beyond this many robust sigmas of their track (gated blobs) are left out
 MIN_FILL = 0.3  # a window holding fewer of its expected rows gives no mean
 MIN_DOF_PER_FRAME = 0.5  # mean tr(P'P) below this: the cameras cannot disagree (one camera)
+# Where nothing disagrees (one camera) the slow errors' size is assumed: the rms of what the cameras'
+# disagreement gave on the exact-calibration free-swing ensembles (12 sessions, 0.013-0.039 px:
+# docs/reconstruction.md). A one-grey-camera session's own tracks are slower still (hook 0.04,
+# payload 0.11 px rms against the truth); so this is a floor, not a bound.
+SLOW_ERROR_PRIOR_PX = 0.025
 
 
 def predicted_pixels(h: MarkerProjector, xs: np.ndarray, A_nom: np.ndarray, groups: list) -> np.ndarray:
@@ -81,19 +87,20 @@ def slow_residuals(h: MarkerProjector, xs: np.ndarray, A_nom: np.ndarray, timeli
 
 
 def slow_error_sigma(rbar: np.ndarray, white: np.ndarray, H: np.ndarray, G: np.ndarray,
-                     C: np.ndarray | None) -> float:
-    """sigma_b (px) pooled over the frames where every track has a window mean.
+                     C: np.ndarray | None) -> float | None:
+    """sigma_b (px) pooled over the frames where every track has a window mean; None where the
+    cameras cannot disagree (one camera) or no frame has every track.
 
     rbar, white (N, m) from :func:`slow_residuals`; H (N, m, a), G (N, a, m) stacked over the
     cameras in the same track order; C (N, m, m) the calibration's pixel covariance or None.
     """
     frames = np.isfinite(rbar).all(axis=1)
     if not frames.any():
-        return 0.0
+        return None
     P = np.eye(H.shape[1])[None] - np.einsum("nma,nak->nmk", H[frames], G[frames])
     dof = np.einsum("nij,nij->n", P, P)
     if dof.mean() < MIN_DOF_PER_FRAME:
-        return 0.0
+        return None
     excess = np.sum(rbar[frames] ** 2, axis=1) - np.sum(white[frames], axis=1)
     if C is not None:
         excess -= np.einsum("nij,njk,nik->n", P, C[frames], P)

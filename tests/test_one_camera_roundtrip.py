@@ -81,3 +81,9 @@ def test_one_grey_camera_meets_the_accuracy_bar(one_camera):
     rmse = np.sqrt(np.mean(err**2, axis=0))
     assert np.all(rmse <= 0.3), rmse
     assert rec.info["n_reinit"] <= 2  # the payload crosses its mirror branch once here (restarted)
+    # honest std: the tracker's slow errors (one camera cannot measure them: the assumed 0.025 px)
+    # are in it; without them std / RMSE was 0.93-1.54 with 78-86 % of errors within 2 std
+    std = joined[[f"{a}_std_deg" for a in ANGLES]].to_numpy()
+    ratio = np.sqrt(np.mean(std**2, axis=0)) / rmse
+    assert np.all((ratio > 0.5) & (ratio < 2.0)), ratio
+    assert np.all(np.mean(np.abs(err) <= 2 * std, axis=0) >= 0.9)

@@ -45,7 +45,7 @@ def test_one_camera_has_no_disagreement_to_measure():
     rng = np.random.default_rng(3)
     H, G = _geometry(rng, 200, 4, 4)  # one camera: four pixels fix the four angles
     rbar = rng.normal(0.0, 0.03, (200, 4))
-    assert slow_error_sigma(rbar, np.zeros_like(rbar), H, G, None) == 0.0
+    assert slow_error_sigma(rbar, np.zeros_like(rbar), H, G, None) is None
 
 
 def test_std_is_the_gain_times_sigma_and_stacking_keeps_camera_order():
