@@ -150,7 +150,9 @@ def read_platform_log(path: str | Path) -> PlatformLog:
     # checked on the numeric column: the raw one may hold garbled strings
     if not values["t_s"].is_monotonic_increasing:
         log.warning("%s: t_s not increasing; rows sorted by time", path)
-    values = values.sort_values("t_s").drop_duplicates("t_s")
+    values = values.drop_duplicates().sort_values("t_s", kind="stable")  # a row the logger sent twice: once
+    values["t_s"] = _dequantized(values["t_s"].to_numpy(float), path)
+    values = values.drop_duplicates("t_s")
     if len(values) < 4:
         raise DataError(f"{path}: fewer than 4 usable rows")
     get = lambda c: values[c].to_numpy(float) if c in values else np.zeros(len(values))  # noqa: E731
@@ -159,6 +161,31 @@ def read_platform_log(path: str | Path) -> PlatformLog:
         yaw=np.unwrap(np.radians(get("yaw_deg"))), surge=get("surge_m"), sway=get("sway_m"),
         heave=get("heave_m"), path=path,
     ))
+
+
+def _dequantized(t: np.ndarray, path: Path) -> np.ndarray:
+    """Time stamps (n,) sorted: those of a regular logger whose clock is coarser than its rate put back
+    on its sample grid; else unchanged (and equal stamps then keep their first row, with a warning).
+
+    A 200 Hz logger stamping to 10 ms writes pairs of equal stamps and moves the others by up to 5 ms;
+    keeping one of each pair left A(t) up to 5 ms off, which put the hook's angles 0.025 / 0.043 deg
+    off (sweep 5, against 0.016 / 0.021 from exact stamps). When the stamps lie within their own
+    resolution of a straight line through the sample index, that line is the sample grid.
+    """
+    equal = int(np.sum(np.diff(t) == 0))
+    if equal == 0:
+        return t
+    resolution = float(np.min(np.diff(np.unique(t)))) if np.unique(t).size > 1 else 0.0
+    index = np.arange(t.size)
+    grid = np.polyval(np.polyfit(index, t, 1), index)
+    if resolution > 0 and np.max(np.abs(grid - t)) <= resolution:
+        log.warning("%s: %d rows share a time stamp with the one before: the logger's clock (%.3g s steps) is "
+                    "coarser than its rate; the stamps are put on the regular sample grid they round "
+                    "(%.6g s)", path, equal, resolution, grid[1] - grid[0])
+        return grid
+    log.warning("%s: %d rows share a time stamp with the one before and the stamps are not a regular grid: the "
+                "first row of each stamp is kept", path, equal)
+    return t
 
 
 def filled_gaps(platform_log: PlatformLog) -> PlatformLog:

@@ -114,3 +114,23 @@ def test_a_gap_is_filled_along_the_motion_and_jitter_is_no_gap(tmp_path, caplog)
                        - swell(log.t_s[inside])).max()
     assert fill_err < 0.04 and chord_err > 4 * fill_err
     assert log.cropped(0.0, 5.0).gaps == () and log.smoothed(0.01).gaps == log.gaps
+
+
+def test_a_clock_coarser_than_the_rate_is_put_back_on_the_sample_grid(tmp_path, caplog):
+    """200 Hz, stamps written to 10 ms: pairs of equal stamps, the others up to 5 ms off (sweep 5)."""
+    t = 1.22 + np.arange(1000) / 200.0
+    roll = 5.0 * np.sin(2 * np.pi * t / 6.0) + np.random.default_rng(0).normal(0.0, 0.01, t.size)  # a real log's noise
+    frame = pd.DataFrame({"t_s": t.round(2), "roll_deg": roll, "pitch_deg": 0.0})
+    path = tmp_path / "platform.csv"
+    frame.to_csv(path, index=False)
+    with caplog.at_level(logging.WARNING):
+        plog = read_platform_log(path)
+    assert "coarser than its rate" in caplog.text
+    assert len(plog.t_s) == 1000 and np.max(np.abs(plog.t_s - t)) < 5e-4  # was up to 5 ms, half the rows lost
+    # irregular stamps (an extra row every 25th) are no grid: the first row of each stamp is kept
+    extra = pd.concat([frame, frame.iloc[::25].assign(roll_deg=frame.roll_deg.iloc[1::25].to_numpy()[:40])])
+    extra.to_csv(path, index=False)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        plog = read_platform_log(path)
+    assert "not a regular grid" in caplog.text and np.all(np.diff(plog.t_s) > 0)
