@@ -118,9 +118,37 @@ class PlatformLog:
     def median_interval_s(self) -> float:
         return float(np.median(np.diff(self.t_s)))
 
+    def noise_as_camera_sees_it(self, frame_interval_s: float) -> np.ndarray:
+        """White-noise std (6,) of each channel (rad, m) left in :meth:`as_camera_sees_it`.
+
+        Measured from the raw samples by :func:`sample_noise_std`; the smoothing of a fast log
+        keeps sqrt(sum w^2) of it, 1 / sqrt(2 sqrt(pi) s) for a Gaussian of s samples.
+        """
+        noise = np.array([sample_noise_std(self.t_s, getattr(self, c)) for c in CHANNELS])
+        if self.median_interval_s() >= SMOOTH_BELOW * frame_interval_s:
+            return noise
+        samples = SMOOTH_SIGMA * frame_interval_s / self.median_interval_s()
+        return noise / np.sqrt(2.0 * np.sqrt(np.pi) * samples)
+
     def label(self) -> str:
         """How errors name this log: its file, or '<platform log>' for an in-memory one."""
         return str(self.path) if self.path is not None else "<platform log>"
+
+
+def sample_noise_std(t: np.ndarray, x: np.ndarray) -> float:
+    """Robust white-noise std of samples x (n,) at times t (n,): each run of five samples' 4th
+    divided difference, scaled by its own noise gain sqrt(sum c_i^2), is N(0, sigma^2) for white
+    noise at any spacing, while a ship's motion (periods of seconds) adds its 4th derivative / 24,
+    next to nothing at a logger's rate (a 10 Hz log of a 6 s, 2 deg pitch: 2e-4 deg). 0 for fewer
+    than 9 samples."""
+    if len(t) < 9:
+        return 0.0
+    T = np.lib.stride_tricks.sliding_window_view(np.asarray(t, float), 5)  # (n - 4, 5)
+    X = np.lib.stride_tricks.sliding_window_view(np.asarray(x, float), 5)
+    gaps = T[:, :, None] - T[:, None, :] + np.eye(5)  # the diagonal's 1 leaves the product over j != i
+    c = 1.0 / np.prod(gaps, axis=2)
+    z = (c * X).sum(axis=1) / np.sqrt((c**2).sum(axis=1))
+    return float(1.4826 * np.median(np.abs(z - np.median(z))))
 
 
 def read_platform_log(path: str | Path) -> PlatformLog:

@@ -27,7 +27,7 @@ from pipeline.reconstruct_bias import (SLOW_ERROR_PRIOR_PX, predicted_pixels, sl
 from pipeline.reconstruct_std import (board_corners, camera_gains, parameter_cov, pixel_covariances,
                                       unstated_uncertainty)
 from pipeline.reconstruct_std import calibration_std as calibration_std_of
-from pipeline.reconstruct_std import timing_std
+from pipeline.reconstruct_std import log_noise_std, timing_std
 from pipeline.session import ANGLES, Session
 from pipeline.ukf_filter import FilterSetup, run_filter, smooth, tune_noise
 from pipeline.ukf_model import ROLES, MarkerProjector, StateLayout, initial_angles, on_upper_branch
@@ -40,8 +40,10 @@ FILTER_STD_COLUMNS = [f"{a}_std_filter_deg" for a in ANGLES]  # extension: the s
 CALIB_STD_COLUMNS = [f"{a}_std_calib_deg" for a in ANGLES]  # extension: the calibration's share
 TIMING_STD_COLUMNS = [f"{a}_std_timing_deg" for a in ANGLES]  # extension: the clock alignment's share
 SLOW_STD_COLUMNS = [f"{a}_std_slow_deg" for a in ANGLES]  # extension: the tracker's slow errors' share
+LOG_STD_COLUMNS = [f"{a}_std_log_deg" for a in ANGLES]  # extension: the platform log's noise share
+PART_STD_COLUMNS = (CALIB_STD_COLUMNS, TIMING_STD_COLUMNS, SLOW_STD_COLUMNS, LOG_STD_COLUMNS)  # _systematic_std's order
 CONTRACT_COLUMNS = ["t_s", *ANGLE_COLUMNS, *STD_COLUMNS, "status"]
-COLUMNS = [*CONTRACT_COLUMNS, *FILTER_STD_COLUMNS, *CALIB_STD_COLUMNS, *TIMING_STD_COLUMNS, *SLOW_STD_COLUMNS]
+COLUMNS = [*CONTRACT_COLUMNS, *FILTER_STD_COLUMNS, *(c for part in PART_STD_COLUMNS for c in part)]
 
 Q_PIVOT = 0.05  # m^2/s^3, white acceleration of A: sea-state 6 roll moves a 2.2 m boom tip by ~0.3 m²/s² rms
 TUNE_EVENTS = 200  # events used to tune the noise (about 3 s of two cameras)
@@ -146,17 +148,18 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
     cam_roles = [r[r < 2] for r in cam_roles]  # hook, payload: the pivot does not carry the angles
     tracks_order = [(c, int(r)) for c, roles in enumerate(cam_roles) for r in roles]  # as the gains stack them
     slow = slow_residuals(h, xs, A_nom, timeline, tracks_order, session.frame_interval_s)
+    log_noise = platform_log.noise_as_camera_sees_it(session.frame_interval_s) if pose else None
     std_parts, info["slow_error_px"] = _systematic_std(h, xs[e], A_nom[e], cam_roles, setup.sigma_px, covs, pose,
-                                                       A_S, timeline.grid_t, alignment, slow)
+                                                       A_S, timeline.grid_t, alignment, slow, log_noise)
     return _results(timeline, xs, Ps, std_parts, A_nom, layout, session, has_payload, pose, info)
 
 
 def _systematic_std(h: MarkerProjector, x, A, cam_roles: list[np.ndarray], sigma_px, covs, pose, A_S, t, alignment,
-                    slow: tuple[np.ndarray, np.ndarray]) -> tuple[tuple[np.ndarray, ...], float]:
-    """The calibration's, the clock alignment's and the tracker's slow errors' shares of the std, each
-    (N, n_angles) rad (calibration zero when not asked for (covs None), clock zero without a platform
-    log, slow tracking zero unless the calibrations are exact), from one set of per-camera gains; and the
-    cameras' slow disagreement sigma_b (px, reconstruct_bias)."""
+                    slow: tuple[np.ndarray, np.ndarray], log_noise) -> tuple[tuple[np.ndarray, ...], float]:
+    """The calibration's, the clock alignment's, the tracker's slow errors' and the platform log's noise
+    shares of the std, each (N, n_angles) rad (calibration zero when not asked for (covs None), clock and
+    log zero without a platform log, slow tracking zero unless the calibrations are exact), from one set
+    of per-camera gains; and the cameras' slow disagreement sigma_b (px, reconstruct_bias)."""
     gains = camera_gains(h, x, A, cam_roles, sigma_px)
     pixel_covs = pixel_covariances(h, x, A, cam_roles, covs) if covs is not None else None
     H, G, C = stacked(gains, pixel_covs)
@@ -165,16 +168,18 @@ def _systematic_std(h: MarkerProjector, x, A, cam_roles: list[np.ndarray], sigma
     exact = C is None or not C.any()  # else the disagreement holds the calibrations' errors too (reconstruct_bias)
     std_slow = slow_error_std(G, sigma_b if exact else 0.0)
     std_calib = calibration_std_of(gains, pixel_covs) if covs is not None else np.zeros_like(std_slow)
-    std_timing = np.zeros_like(std_slow)
+    std_timing, std_log = np.zeros_like(std_slow), np.zeros_like(std_slow)
     if pose:
         std_timing = timing_std(h, x, A, pose.suspension_rate(A_S, t), cam_roles, gains, clock_std(alignment, t))
+        std_log = log_noise_std(h, x, A, pose.suspension_sensitivity(A_S, t), cam_roles, gains, log_noise)
     rms = {name: np.round(np.degrees(np.sqrt(np.mean(s**2, 0))), 4)
-           for name, s in (("calibration", std_calib), ("clock alignment", std_timing), ("slow tracking", std_slow))}
+           for name, s in (("calibration", std_calib), ("clock alignment", std_timing), ("slow tracking", std_slow),
+                           ("log noise", std_log))}
     log.info("reconstruct: std (rms, deg) of the %s; slow tracking errors %.3f px (%s; %s)",
              "; ".join(f"{k} {v}" for k, v in rms.items()), sigma_b,
              "assumed: one camera cannot disagree" if measured is None else "the cameras' disagreement",
              "added: exact calibrations" if exact else "not added: the calibration term covers it")
-    return (std_calib, std_timing, std_slow), sigma_b
+    return (std_calib, std_timing, std_slow, std_log), sigma_b
 
 
 LAG_PASSES = 3  # filter passes at most to measure and take out the picture lags
@@ -298,9 +303,9 @@ def _warn_unstated(calibrations: dict[str, CameraCalibration], boards: list) -> 
 
 def _results(timeline: Timeline, xs, Ps, std_parts, A_nom, layout: StateLayout, session, has_payload, pose,
              info):
-    """Grid-row DataFrames and world-frame arrays from the smoothed states; std_parts: the calibration's,
-    the clock alignment's and the slow tracking errors' std, each (N, n_angles) rad, independent of the
-    filter's and each other.
+    """Grid-row DataFrames and world-frame arrays from the smoothed states; std_parts: the std shares of
+    _systematic_std (PART_STD_COLUMNS' order), each (N, n_angles) rad, independent of the filter's and
+    each other.
 
     Grid rows the platform log does not reach are left empty (NaN angles and std, status
     bridged): there A(t) is the log's end pose held, and the angles measured from it are
@@ -309,10 +314,12 @@ def _results(timeline: Timeline, xs, Ps, std_parts, A_nom, layout: StateLayout, 
     rig = session.rig
     e = timeline.grid_event
     x, std = xs[e], np.sqrt(np.einsum("nii->ni", Ps[e]))
-    q, q_std, q_filter, q_calib, q_timing, q_slow = (np.full((len(e), 4), np.nan) for _ in range(6))
+    q, q_std, q_filter = (np.full((len(e), 4), np.nan) for _ in range(3))
+    q_parts = [np.full((len(e), 4), np.nan) for _ in std_parts]  # in PART_STD_COLUMNS' order
     q[:, : layout.n_angles] = x[:, layout.angles]
     q_filter[:, : layout.n_angles] = std[:, layout.angles]
-    q_calib[:, : layout.n_angles], q_timing[:, : layout.n_angles], q_slow[:, : layout.n_angles] = std_parts
+    for q_part, part in zip(q_parts, std_parts):
+        q_part[:, : layout.n_angles] = part
     q_std[:, : layout.n_angles] = np.sqrt(std[:, layout.angles] ** 2 + sum(part**2 for part in std_parts))
     off_log = ~pose.covers(timeline.grid_t) if pose else np.zeros(len(e), bool)
     if off_log.any():
@@ -320,7 +327,7 @@ def _results(timeline: Timeline, xs, Ps, std_parts, A_nom, layout: StateLayout, 
         warn_once(log, ("off log", str(session.path), int(off_log.sum()), round(first, 3), round(last, 3)),
                   "reconstruct: %d frame times (%.3f to %.3f s) lie outside the platform log: their angles are left "
                   "empty (NaN, status bridged)", int(off_log.sum()), first, last)
-        for arr in (q, q_std, q_filter, q_calib, q_timing, q_slow):
+        for arr in (q, q_std, q_filter, *q_parts):
             arr[off_log] = np.nan
     A = A_nom[e] + (x[:, layout.offset] if layout.pivot else 0.0)
     M, K = rig_points(A, np.nan_to_num(q), rig.main_cable_m, rig.link_cable_m if has_payload else None)
@@ -329,9 +336,8 @@ def _results(timeline: Timeline, xs, Ps, std_parts, A_nom, layout: StateLayout, 
     angles["status"] = np.where(_measured_frames(timeline, session.frame_interval_s) & ~off_log,
                                 "measured", "bridged")
     angles[FILTER_STD_COLUMNS] = np.degrees(q_filter)
-    angles[CALIB_STD_COLUMNS] = np.degrees(q_calib)
-    angles[TIMING_STD_COLUMNS] = np.degrees(q_timing)
-    angles[SLOW_STD_COLUMNS] = np.degrees(q_slow)
+    for columns, q_part in zip(PART_STD_COLUMNS, q_parts):
+        angles[columns] = np.degrees(q_part)
     aligned = angles.copy()
     roll_pitch = np.degrees(pose(timeline.grid_t)[:, :2]) if pose else np.zeros((len(e), 2))
     roll_pitch[off_log] = np.nan

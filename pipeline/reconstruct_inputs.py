@@ -168,6 +168,19 @@ class PlatformPose:
         t = np.asarray(t_camera, float)
         return (self.suspension_point(A_S, t + h_s) - self.suspension_point(A_S, t - h_s)) / (2 * h_s)
 
+    def suspension_sensitivity(self, A_S: np.ndarray, t_camera: np.ndarray, step: float = 1e-6) -> np.ndarray:
+        """dA / d(log channel) (N, 6, 3) at camera times (N,): m per rad of roll, pitch, yaw, m per m of
+        surge, sway, heave, by forward differences of the pose."""
+        pose = self(np.asarray(t_camera, float))
+        A = ship_to_world(A_S, pose[:, 0], pose[:, 1], pose[:, 2], pose[:, 3:6]).reshape(-1, 3)
+        out = np.empty((len(pose), 6, 3))
+        for k in range(6):
+            moved = pose.copy()
+            moved[:, k] += step
+            out[:, k] = (ship_to_world(A_S, moved[:, 0], moved[:, 1], moved[:, 2], moved[:, 3:6]).reshape(-1, 3)
+                         - A) / step
+        return out
+
     def suspension_point(self, A_S: np.ndarray, t_camera: np.ndarray) -> np.ndarray:
         """A(t) (N, 3) in W for the ship-frame point A_S (3,)."""
         pose = self(t_camera)

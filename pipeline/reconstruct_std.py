@@ -214,18 +214,40 @@ def calibration_std(gains: list[tuple[int, np.ndarray, np.ndarray]], pixel_covs:
     return np.sqrt(np.einsum("naa->na", cov))
 
 
+def angles_per_shift(h: MarkerProjector, x: np.ndarray, A: np.ndarray, direction: np.ndarray,
+                     cam_roles: list[np.ndarray], gains: list) -> np.ndarray:
+    """dq (N, a) rad per unit of a shift of the suspension point along direction (N, 3) (m per unit):
+    every camera's hook and payload pixels move by dz_c = dz_c/dA direction, and dq = sum_c G_c dz_c."""
+    step = FD_STEP_M / np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-12)  # units, per frame
+    dq = np.zeros((len(x), h.layout.n_angles))
+    for c, G, _ in gains:
+        dz = (h(x, A + direction * step, c, cam_roles[c]) - h(x, A, c, cam_roles[c])) / step  # (N, m_c)
+        dq += np.einsum("nam,nm->na", G, dz)
+    return dq
+
+
 def timing_std(h: MarkerProjector, x: np.ndarray, A: np.ndarray, A_rate: np.ndarray, cam_roles: list[np.ndarray],
-               gains: list[tuple[int, np.ndarray]], clock_std_s: np.ndarray) -> np.ndarray:
+               gains: list, clock_std_s: np.ndarray) -> np.ndarray:
     """Per-frame std (N, a) rad of the angles from the camera-to-platform clock's uncertainty.
 
-    A clock error dt puts the log's suspension point A at A + A_rate dt: every camera's hook and
-    payload pixels are then predicted off by dz_c = dz_c/dA A_rate dt, the same dt for all, so
-    dq = sum_c G_c dz_c, std = |dq / dt| clock_std_s. A (N, 3), A_rate (N, 3) m/s; clock_std_s (N,);
-    gains: :func:`camera_gains` of the same frames.
+    A clock error dt puts the log's suspension point A at A + A_rate dt, the same dt for every
+    camera, so std = |dq / dt| clock_std_s (:func:`angles_per_shift` along A_rate). A (N, 3),
+    A_rate (N, 3) m/s; clock_std_s (N,); gains: :func:`camera_gains` of the same frames.
     """
-    step = FD_STEP_M / np.maximum(np.linalg.norm(A_rate, axis=1, keepdims=True), 1e-12)  # s, per frame
-    dq_dt = np.zeros((len(x), h.layout.n_angles))
-    for c, G, _ in gains:
-        dz = (h(x, A + A_rate * step, c, cam_roles[c]) - h(x, A, c, cam_roles[c])) / step  # (N, m_c) px/s
-        dq_dt += np.einsum("nam,nm->na", G, dz)
-    return np.abs(dq_dt) * clock_std_s[:, None]
+    return np.abs(angles_per_shift(h, x, A, A_rate, cam_roles, gains)) * clock_std_s[:, None]
+
+
+def log_noise_std(h: MarkerProjector, x: np.ndarray, A: np.ndarray, dA: np.ndarray, cam_roles: list[np.ndarray],
+                  gains: list, channel_std: np.ndarray) -> np.ndarray:
+    """Per-frame std (N, a) rad of the angles from the platform log's own noise.
+
+    dA (N, 6, 3): the suspension point's shift per unit of each log channel (roll, pitch, yaw in
+    rad; surge, sway, heave in m); channel_std (6,): the noise left in the log as the
+    reconstruction reads it (PlatformLog.noise_as_camera_sees_it). Channels err independently,
+    and each frame is taken as its own draw (a conservative reading where a sparse log's
+    interpolation spreads one sample's noise over a few frames).
+    """
+    var = np.zeros((len(x), h.layout.n_angles))
+    for k in np.flatnonzero(channel_std > 0):
+        var += (angles_per_shift(h, x, A, dA[:, k], cam_roles, gains) * channel_std[k]) ** 2
+    return np.sqrt(var)

@@ -191,6 +191,31 @@ def test_clock_std_is_the_angles_response_to_a_clock_error(tmp_path):
                        "offset_std_mid_s": 0.0, "offset_std_s": 0.0}).angles["theta1_std_timing_deg"], 0.0)
 
 
+def test_log_noise_std_covers_what_the_log_noise_does_to_the_angles(tmp_path):
+    """A 10 Hz log (not smoothed: slower than 4x the camera) with 0.02 deg of white noise on roll and
+    pitch: its noise is measured from the log itself, and the angles' *_std_log_deg covers what that
+    noise moves them by (the same tracks through the clean log), conservatively (each frame its own draw):
+    measured 0.023 deg of noise, angle changes 0.037 / 0.039 deg rms against std_log 0.051 / 0.050."""
+    offset = 3.25
+    session = make_session(tmp_path / "s")
+    cals = two_cameras()
+    tracks, _, _ = synth_tracks(session, cals, SynthConfig(duration_s=6.0, platform_offset_s=offset, seed=13))
+    clean = platform_log_frame(6.0, offset).iloc[::10]
+    noisy = clean.assign(**{c: clean[c] + np.random.default_rng(5).normal(0.0, 0.02, len(clean))
+                            for c in ("roll_deg", "pitch_deg")})
+    clock = {"method": "manual", "offset_s": offset, "drift_ppm": 0.0}
+    recs = []
+    for name, frame in (("clean", clean), ("noisy", noisy)):
+        frame.to_csv(tmp_path / f"{name}.csv", index=False)
+        recs.append(reconstruct_exact(session, tracks, cals, read_platform_log(tmp_path / f"{name}.csv"), clock))
+    noise = np.degrees(read_platform_log(tmp_path / "noisy.csv").noise_as_camera_sees_it(session.frame_interval_s))
+    assert noise[:2] == pytest.approx([0.02, 0.02], rel=0.3) and noise[2:].max() == 0.0
+    cols = ["theta1_deg", "psi1_deg"]
+    change = np.sqrt(np.mean((recs[1].angles[cols].to_numpy() - recs[0].angles[cols].to_numpy()) ** 2, axis=0))
+    std_log = np.sqrt(np.mean(recs[1].angles[["theta1_std_log_deg", "psi1_std_log_deg"]].to_numpy() ** 2, axis=0))
+    assert np.all(change > 0.002) and np.all((std_log > change) & (std_log < 3 * change)), (change, std_log)
+
+
 def test_frames_beyond_the_platform_log_are_left_empty(tmp_path):
     """A log ending at 9.3 s of a 10 s record: there A(t) is unknown, so the angles are NaN and
     bridged, and the covered part keeps its accuracy (the pixels beyond do not pull it)."""
