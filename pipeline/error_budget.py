@@ -143,8 +143,8 @@ def build_twin(session: Session, res: Results, duration_s: float) -> tuple[Twin,
         first = next((f.image for f in open_frames(cam, session.frame_interval_s) if f.image is not None), None)
         gray[cam.name] = first is not None and first.ndim == 2
     exposure = {c.name: c.exposure_s if c.exposure_s is not None else Imaging().exposure_s for c in session.cameras}
-    twin = Twin(session, res.calibrations, platform_motion(session, res.alignment), _trajectory(truth),
-                frames, exposure, gray)
+    motion = platform_motion(session, res.alignment, res.angles["t_s"].to_numpy(float))
+    twin = Twin(session, res.calibrations, motion, _trajectory(truth), frames, exposure, gray)
     return twin, window
 
 

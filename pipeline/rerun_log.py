@@ -139,7 +139,7 @@ def _deck_outline(session: Session) -> np.ndarray:
 def _log_world(rec, session: Session, res: Results) -> None:
     """Measured and simulated rig at every angle row, under /world/measured and /world/simulated."""
     t = res.angles["t_s"].to_numpy(float)
-    motion = platform_motion(session, res.alignment)
+    motion = platform_motion(session, res.alignment, t)
     trajs = {"measured": rig_trajectory(session, motion, t, angle_matrix(res.angles))}
     sim = simulated_at(res, t)
     if sim is not None:
@@ -197,7 +197,7 @@ def _encode(img: np.ndarray, max_width: int, quality: int) -> tuple[rr.EncodedIm
 def _overlay_points(session: Session, res: Results, t_frames: np.ndarray) -> dict[str, np.ndarray]:
     """World points (N, n_points, 3) at frame times: 'estimate' from angles.csv, 'model' from simulation."""
     out = {}
-    motion = platform_motion(session, res.alignment)
+    motion = platform_motion(session, res.alignment, np.r_[t_frames, res.angles["t_s"].to_numpy(float)])
     for name, frame in (("estimate", res.angles), ("model", res.simulation)):
         if frame is None:
             continue

@@ -57,7 +57,7 @@ def synthetic_run(tmp_path_factory):
     rng = np.random.default_rng(3)
     for c in session.cameras:
         shutil.rmtree(c.source)
-    twin = Twin(session, cals, platform_motion(session, ALIGNMENT), truth_rad,
+    twin = Twin(session, cals, platform_motion(session, ALIGNMENT, np.arange(N_FRAMES) * DT), truth_rad,
                 {c.name: _frame_pattern(rng) for c in session.cameras}, {c.name: 0.004 for c in session.cameras},
                 {c.name: False for c in session.cameras})
     render_twin(twin, folder, Imaging(read_noise_dn=TRUTH_READ_NOISE_DN), seed=11)

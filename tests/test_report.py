@@ -9,11 +9,14 @@ import re
 
 import cv2
 import numpy as np
+import pandas as pd
 import pytest
 
 from fake_results import write_results, write_session
+from pipeline.model.motion import log_motion
+from pipeline.platform_log import read_platform_log
 from pipeline.report import write_report
-from pipeline.report.artifacts import load_results
+from pipeline.report.artifacts import LOG_MARGIN_S, load_results, platform_motion
 from pipeline.report.sections import fit_section
 from pipeline.session import load_session
 
@@ -111,3 +114,18 @@ def test_other_local_minima_are_mentioned_only_when_found(report, tmp_path):
     res.fit["std_detail"] = {"minima": {"restarts": 2, "costs": [1010.87, 1007.55], "weights": [1.0, 1.87]}}
     body = fit_section(session, res)[2]
     assert "1 other local minimum(s) (cost -3.32 against the reported one)" in body
+
+
+def test_platform_motion_reads_only_the_logs_stretch_around_the_record(tmp_path):
+    """A logger left running (here 2 h at 50 Hz around a 4 s record): only the record's stretch, plus
+    a margin, is splined, and the motion there is the same as from the log cut by hand."""
+    session = load_session(write_session(tmp_path / "s", n_frames=20))
+    t = np.arange(0.0, 7200.0, 0.02)
+    pd.DataFrame({"t_s": t, "roll_deg": 9 * np.sin(2 * np.pi * t / 14.8), "pitch_deg": 2 * np.sin(2 * np.pi * t / 6.0)}
+                 ).to_csv(session.platform.log, index=False)
+    alignment = {"offset_s": 3600.0, "drift_ppm": 0.0}
+    t_cam = np.linspace(0.0, 4.0, 50)
+    motion = platform_motion(session, alignment, t_cam)
+    assert motion.breaks[0] >= 3600.0 - LOG_MARGIN_S - 0.02 and motion.breaks[-1] <= 3604.0 + LOG_MARGIN_S + 0.02
+    by_hand = log_motion(read_platform_log(session.platform.log).cropped(3590.0, 3614.0), 3600.0, 0.0)
+    np.testing.assert_allclose(motion.pose(t_cam)[0], by_hand.pose(t_cam)[0], atol=1e-6)

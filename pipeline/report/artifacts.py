@@ -19,7 +19,7 @@ from calibration.io import CameraCalibration, load_calibration
 from pipeline.errors import InputError
 from pipeline.model.geometry import rig_points
 from pipeline.model.motion import PlatformMotion, log_motion, still_motion
-from pipeline.platform_log import read_platform_log
+from pipeline.platform_log import platform_time, read_platform_log
 from pipeline.session import ANGLES, Session
 
 log = logging.getLogger(__name__)
@@ -119,14 +119,21 @@ def _measured_mask(angles: pd.DataFrame) -> np.ndarray:
     return (angles["status"].astype(str) == "measured").to_numpy()
 
 
-def platform_motion(session: Session, alignment: dict | None) -> PlatformMotion:
-    """The platform's motion on the camera clock: the log through the alignment, else still."""
+LOG_MARGIN_S = 2.0  # of log kept beyond the camera times asked for: the smoothing spline's ends settle in it
+
+
+def platform_motion(session: Session, alignment: dict | None, t_camera: np.ndarray) -> PlatformMotion:
+    """The platform's motion on the camera clock over the times t_camera (n,): the log through the
+    alignment, else still. Only the log's stretch around those times is used: a logger left running
+    for an hour (720 000 rows at 200 Hz) made the smoothing spline of the whole log run for over 15 min."""
     if session.platform.log is None or not session.platform.log.exists():
         return still_motion()
     offset = (alignment or {}).get("offset_s") or 0.0
     drift = (alignment or {}).get("drift_ppm") or 0.0
+    ends = platform_time(np.array([np.nanmin(t_camera), np.nanmax(t_camera)]), offset, drift)
+    stretch = read_platform_log(session.platform.log).cropped(ends[0] - LOG_MARGIN_S, ends[1] + LOG_MARGIN_S)
     # the log as the reconstruction used it (smoothed when sampled much faster than the camera)
-    return log_motion(read_platform_log(session.platform.log).as_camera_sees_it(session.frame_interval_s), offset, drift)
+    return log_motion(stretch.as_camera_sees_it(session.frame_interval_s), offset, drift)
 
 
 def rig_trajectory(session: Session, motion: PlatformMotion, t: np.ndarray, q_deg: np.ndarray) -> dict[str, np.ndarray]:
