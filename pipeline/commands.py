@@ -24,6 +24,17 @@ class _WarningCounter(logging.Handler):
         self.messages.append(record.getMessage())
 
 
+class _Held(logging.Handler):
+    """Keeps the records of a step that runs before the results folder (and its log file) is known."""
+
+    def __init__(self):
+        super().__init__(logging.DEBUG)
+        self.records: list[logging.LogRecord] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append(record)
+
+
 def results_dir(session: Session, out: Path | None) -> Path:
     return Path(out) if out is not None else session.path / "results"
 
@@ -55,7 +66,13 @@ def run_session(session_path: Path, out: Path | None = None, from_stage: str | N
     """
     from pipeline.stages import run_stages
 
-    session = load_session(session_path)
+    root = logging.getLogger()
+    held = _Held()  # session.toml's warnings (unknown keys, ...) belong in the run's log and summary too
+    root.addHandler(held)
+    try:
+        session = load_session(session_path)
+    finally:
+        root.removeHandler(held)
     default = out is None
     out = results_dir(session, out)
     _writable(out, default)
@@ -63,9 +80,11 @@ def run_session(session_path: Path, out: Path | None = None, from_stage: str | N
     counter = _WarningCounter()
     file_handler = logging.FileHandler(out / "pipeline.log", encoding="utf-8")
     file_handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
-    root = logging.getLogger()
-    root.addHandler(counter)
-    root.addHandler(file_handler)
+    for handler in (counter, file_handler):
+        for record in held.records:
+            if record.levelno >= handler.level:
+                handler.handle(record)
+        root.addHandler(handler)
     try:
         outcomes = run_stages(session, out, force_from=from_stage, only=only)
     finally:

@@ -173,11 +173,12 @@ def read_platform_log(path: str | Path) -> PlatformLog:
     bad = ~np.isfinite(values.to_numpy(dtype=float)).all(axis=1)
     if bad.any():
         rows = np.flatnonzero(bad)
-        log.warning("%s: %d garbled or non-finite rows dropped (first at data row %d)", path, rows.size, rows[0] + 1)
+        warn_once(log, ("log rows", str(path), rows.size, int(rows[0])),  # every stage reads the log: said once
+                  "%s: %d garbled or non-finite rows dropped (first at data row %d)", path, rows.size, rows[0] + 1)
         values = values[~bad]
     # checked on the numeric column: the raw one may hold garbled strings
     if not values["t_s"].is_monotonic_increasing:
-        log.warning("%s: t_s not increasing; rows sorted by time", path)
+        warn_once(log, ("log order", str(path)), "%s: t_s not increasing; rows sorted by time", path)
     values = values.drop_duplicates().sort_values("t_s", kind="stable")  # a row the logger sent twice: once
     values["t_s"] = _dequantized(values["t_s"].to_numpy(float), path)
     values = values.drop_duplicates("t_s")
@@ -207,12 +208,14 @@ def _dequantized(t: np.ndarray, path: Path) -> np.ndarray:
     index = np.arange(t.size)
     grid = np.polyval(np.polyfit(index, t, 1), index)
     if resolution > 0 and np.max(np.abs(grid - t)) <= resolution:
-        log.warning("%s: %d rows share a time stamp with the one before: the logger's clock (%.3g s steps) is "
-                    "coarser than its rate; the stamps are put on the regular sample grid they round "
-                    "(%.6g s)", path, equal, resolution, grid[1] - grid[0])
+        warn_once(log, ("log stamps", str(path), equal),
+                  "%s: %d rows share a time stamp with the one before: the logger's clock (%.3g s steps) is "
+                  "coarser than its rate; the stamps are put on the regular sample grid they round "
+                  "(%.6g s)", path, equal, resolution, grid[1] - grid[0])
         return grid
-    log.warning("%s: %d rows share a time stamp with the one before and the stamps are not a regular grid: the "
-                "first row of each stamp is kept", path, equal)
+    warn_once(log, ("log stamps", str(path), equal),
+              "%s: %d rows share a time stamp with the one before and the stamps are not a regular grid: the "
+              "first row of each stamp is kept", path, equal)
     return t
 
 

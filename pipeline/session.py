@@ -324,10 +324,14 @@ def _opt_path(folder: Path, value: str | None) -> Path | None:
 
 
 def _timestamps_path(value: str | None, source: Path, folder: Path) -> Path | None:
-    """The contract's default: timestamps.csv in a frame folder, <stem>_timestamps.csv beside a video."""
+    """The contract's default: timestamps.csv in a frame folder, <stem>_timestamps.csv beside a video.
+
+    A folder is what is a directory on disk, whatever its name: "cam1.v2" has a suffix (sweep 5: its
+    timestamps were ignored, the frames lost their 13 ms phase and psi1 went 0.02 -> 0.3 deg)."""
     if value:
         return folder / value
-    default = source / "timestamps.csv" if source.suffix == "" else source.with_name(f"{source.stem}_timestamps.csv")
+    folder_source = source.is_dir() or (source.suffix == "" and not source.exists())
+    default = source / "timestamps.csv" if folder_source else source.with_name(f"{source.stem}_timestamps.csv")
     return default if default.exists() else None
 
 

@@ -143,3 +143,17 @@ def test_code_version_follows_imports():
     assert not any(n.startswith(("pipeline/track", "pipeline/synth")) for n in names)
     report = {p.name for p in stages.code_files(("pipeline.report",))}
     assert "template.html" in report
+
+
+def test_session_toml_warnings_reach_the_runs_log_and_summary(tmp_path):
+    """session.toml is read before the results folder is known; its warnings (an unknown key here)
+    still belong in RESULTS/pipeline.log and the run's warning count (sweep 5: stderr only)."""
+    from fake_results import write_session
+    from pipeline.commands import run_session
+
+    folder = write_session(tmp_path / "s", n_frames=6)
+    toml = folder / "session.toml"
+    toml.write_text(toml.read_text().replace('[session]\n', '[session]\nfavourite_colour = "red"\n', 1))
+    summary = run_session(folder, tmp_path / "out", only="calibrate")
+    assert any("favourite_colour" in w for w in summary["warnings"]), summary["warnings"]
+    assert "favourite_colour" in (tmp_path / "out" / "pipeline.log").read_text()
