@@ -27,8 +27,7 @@ def test_contract_example_parses_with_units(write_session):
     assert s.fit.window_s == (0.0, 60.0)
 
 
-def test_defaults_for_a_minimal_single_pendulum(write_session):
-    text = """
+MINIMAL = """
 [session]
 [rig]
 hook_mass_kg = 2.0
@@ -44,7 +43,10 @@ role = "hook"
 appearance = "bright"
 radius_m = 0.02
 """
-    folder = write_session(text, name="minimal")
+
+
+def test_defaults_for_a_minimal_single_pendulum(write_session):
+    folder = write_session(MINIMAL, name="minimal")
     s = load_session(folder)
     assert s.name == "minimal" and s.frame_interval_s == 0.03
     assert not s.rig.is_double and s.rig.gravity_m_s2 == 9.81 and s.rig.pulleys is None
@@ -133,30 +135,11 @@ def test_simulation_only_session_needs_no_camera_or_marker(write_session, exampl
 def test_default_timestamps_of_a_frame_folder_whose_name_has_a_dot(write_session):
     """A frame folder "cam1.v2" is a folder: its timestamps.csv is the default (sweep 5: it was taken
     for a video's and ignored); a video "c.mp4" keeps c_timestamps.csv beside it."""
-    text = """
-[session]
-[rig]
-hook_mass_kg = 2.0
-main_cable_m = 0.6
-suspension_point_m = [0, 0, 1]
-[[camera]]
-name = "a"
-source = "cam1.v2"
-calibration = "a.json"
-[[camera]]
-name = "b"
-source = "c.mp4"
-calibration = "b.json"
-[[marker]]
-name = "bob"
-role = "hook"
-appearance = "bright"
-radius_m = 0.02
-"""
+    text = MINIMAL.replace('[[camera]]', '[[camera]]\nname = "a"\nsource = "cam1.v2"\ncalibration = "a.json"\n[[camera]]', 1)
     folder = write_session(text)
     (folder / "cam1.v2").mkdir()
     (folder / "cam1.v2" / "timestamps.csv").write_text("frame,t_s\n0,0.0\n")
     (folder / "c_timestamps.csv").write_text("frame,t_s\n0,0.0\n")
-    a, b = load_session(folder).cameras
+    a, c = load_session(folder).cameras
     assert a.timestamps == folder / "cam1.v2" / "timestamps.csv"
-    assert b.timestamps == folder / "c_timestamps.csv"
+    assert c.timestamps == folder / "c_timestamps.csv"
