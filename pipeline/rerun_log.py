@@ -66,7 +66,7 @@ def build_blueprint(session: Session, res: Results) -> rrb.Blueprint:
     lower = [rrb.TimeSeriesView(origin="/plots/platform", name="platform roll / pitch (deg)")]
     if res.simulation is not None:
         lower.append(rrb.TimeSeriesView(origin="/plots/residuals", name="residuals measured − simulated (deg)"))
-    cams = [rrb.Spatial2DView(origin=f"/cameras/{c.name}", name=c.name) for c in session.cameras]
+    cams = [rrb.Spatial2DView(origin=camera_entity(c.name), name=c.name) for c in session.cameras]
     worlds = [rrb.Spatial3DView(origin="/world/measured", name="3D measured")]
     if res.simulation is not None:
         worlds.append(rrb.Spatial3DView(origin="/world/simulated", name="3D simulated"))
@@ -79,6 +79,12 @@ def build_blueprint(session: Session, res: Results) -> rrb.Blueprint:
 
 
 # ---- time series ------------------------------------------------------------------------
+
+def camera_entity(name: str) -> str:
+    """/cameras/<name>, the name escaped: a space or a slash in a camera's name is not a path separator
+    (sweep 5: "left/cam0" and "right " gave Rerun warnings and split entities)."""
+    return f"/cameras/{rr.escape_entity_path_part(name)}"
+
 
 def _send(rec, entity: str, t: np.ndarray, y: np.ndarray, color, name: str, width: float = 1.5) -> None:
     """One scalar series (N,) on both timelines; NaN samples are left out (gaps)."""
@@ -227,7 +233,7 @@ def _log_cameras(rec, session: Session, res: Results, max_width: int, quality: i
 def _log_camera(rec, session: Session, res: Results, src, stride: int, max_width: int, quality: int) -> None:
     """Frames (JPEG), detected/rejected markers from tracks.csv, estimate and model projected."""
     cam = src.camera.name
-    root = f"/cameras/{cam}"
+    root = camera_entity(cam)
     cal = res.calibrations.get(cam)
     row_of = {int(c): i for i, c in enumerate(src.index["frame"])}
     projected = _overlay_points(session, res, src.index["t_s"].to_numpy(float)) if cal is not None else {}

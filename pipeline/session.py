@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import SessionError
+from pipeline.session_interval import frame_interval
 from pipeline.session_schema import ANGLES, _Reader
 
 log = logging.getLogger(__name__)
@@ -243,8 +244,10 @@ def _build(raw: dict, folder: Path, toml_path: Path, require_recording: bool = T
         raise r.fail("calibration.board.marker_m", "required for a charuco board")
     cameras = _build_cameras(r, raw, folder, require_recording)
     markers = _build_markers(r, raw, rig, require_recording)
+    stated = s["frame_interval_s"] if "frame_interval_s" in (raw.get("session") or {}) else None
+    interval = frame_interval(stated, s["frame_interval_s"], [c.timestamps for c in cameras], toml_path)
     return Session(
-        path=folder, toml_path=toml_path, name=s["name"] or folder.resolve().name, frame_interval_s=s["frame_interval_s"],
+        path=folder, toml_path=toml_path, name=s["name"] or folder.resolve().name, frame_interval_s=interval,
         notes=s["notes"], rig=rig, antiswing=antiswing,
         platform=Platform(log=_platform_log_path(platform["log"], folder), clock=platform["clock"]),
         alignment=alignment, board=board, cameras=cameras, markers=markers,

@@ -9,7 +9,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from fake_results import IMAGE_SIZE, N_FRAMES, SIM_OFFSET_DEG, true_angles, write_results, write_session
-from pipeline.rerun_log import view_recording, write_recording
+from pipeline.rerun_log import camera_entity, view_recording, write_recording
 from pipeline.session import load_session
 
 
@@ -132,3 +132,11 @@ def test_view_without_display_says_what_to_run(tmp_path, monkeypatch, caplog):
     caplog.clear()
     assert view_recording(tmp_path) == 1
     assert "rerun " + str(tmp_path / "recording.rrd") in caplog.text
+
+
+def test_camera_names_with_spaces_and_slashes_are_one_entity_each():
+    """A camera's name is escaped in its entity path (sweep 5: "left/cam0" and "right " split entities
+    and made Rerun warn); a plain name is unchanged."""
+    assert camera_entity("cam0") == "/cameras/cam0"
+    assert camera_entity("left/cam0") == "/cameras/left\\/cam0"  # one part, its slash escaped
+    assert camera_entity("right ") == "/cameras/right\\ "

@@ -143,3 +143,17 @@ def test_default_timestamps_of_a_frame_folder_whose_name_has_a_dot(write_session
     a, c = load_session(folder).cameras
     assert a.timestamps == folder / "cam1.v2" / "timestamps.csv"
     assert c.timestamps == folder / "c_timestamps.csv"
+
+
+def test_frame_interval_from_the_timestamps_when_not_stated(write_session, caplog):
+    """All cameras carry timestamps and [session] leaves frame_interval_s out: the grid follows the
+    timestamps (sweep 5: the 0.03 s default kept one 120 fps frame in four); a stated interval that
+    the timestamps contradict is kept, with a warning."""
+    folder = write_session(MINIMAL)
+    t = np.arange(50) / 120.0
+    (folder / "c_timestamps.csv").write_text("frame,t_s\n" + "".join(f"{k},{v:.6f}\n" for k, v in enumerate(t)))
+    assert load_session(folder).frame_interval_s == pytest.approx(1 / 120, rel=1e-3)
+    (folder / "session.toml").write_text(MINIMAL.replace("[session]\n", "[session]\nframe_interval_s = 0.03\n", 1))
+    with caplog.at_level(logging.WARNING):
+        assert load_session(folder).frame_interval_s == 0.03
+    assert "timestamps show a period of 0.00833" in caplog.text
