@@ -118,17 +118,20 @@ class PlatformLog:
     def median_interval_s(self) -> float:
         return float(np.median(np.diff(self.t_s)))
 
-    def noise_as_camera_sees_it(self, frame_interval_s: float) -> np.ndarray:
-        """White-noise std (6,) of each channel (rad, m) left in :meth:`as_camera_sees_it`.
+    def noise_as_camera_sees_it(self, frame_interval_s: float) -> tuple[np.ndarray, float]:
+        """White-noise std (6,) of each channel (rad, m) left in :meth:`as_camera_sees_it`, and the
+        time (s) over which that noise stays correlated.
 
         Measured from the raw samples by :func:`sample_noise_std`; the smoothing of a fast log
-        keeps sqrt(sum w^2) of it, 1 / sqrt(2 sqrt(pi) s) for a Gaussian of s samples.
+        keeps sqrt(sum w^2) of it, 1 / sqrt(2 sqrt(pi) s) for a Gaussian of s samples, correlated
+        over its equivalent width 2 sqrt(pi) sigma; an unsmoothed log's noise over one interval.
         """
         noise = np.array([sample_noise_std(self.t_s, getattr(self, c)) for c in CHANNELS])
-        if self.median_interval_s() >= SMOOTH_BELOW * frame_interval_s:
-            return noise
-        samples = SMOOTH_SIGMA * frame_interval_s / self.median_interval_s()
-        return noise / np.sqrt(2.0 * np.sqrt(np.pi) * samples)
+        step = self.median_interval_s()
+        if step >= SMOOTH_BELOW * frame_interval_s:
+            return noise, step
+        samples = SMOOTH_SIGMA * frame_interval_s / step
+        return noise / np.sqrt(2.0 * np.sqrt(np.pi) * samples), 2.0 * np.sqrt(np.pi) * SMOOTH_SIGMA * frame_interval_s
 
     def label(self) -> str:
         """How errors name this log: its file, or '<platform log>' for an in-memory one."""

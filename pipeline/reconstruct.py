@@ -27,7 +27,7 @@ from pipeline.reconstruct_bias import (SLOW_ERROR_PRIOR_PX, predicted_pixels, sl
 from pipeline.reconstruct_std import (board_corners, camera_gains, parameter_cov, pixel_covariances,
                                       unstated_uncertainty)
 from pipeline.reconstruct_std import calibration_std as calibration_std_of
-from pipeline.reconstruct_std import log_noise_std, timing_std
+from pipeline.reconstruct_std import log_noise_std, smoother_averaging, timing_std
 from pipeline.session import ANGLES, Session
 from pipeline.ukf_filter import FilterSetup, run_filter, smooth, tune_noise
 from pipeline.ukf_model import ROLES, MarkerProjector, StateLayout, initial_angles, on_upper_branch
@@ -148,7 +148,10 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
     cam_roles = [r[r < 2] for r in cam_roles]  # hook, payload: the pivot does not carry the angles
     tracks_order = [(c, int(r)) for c, roles in enumerate(cam_roles) for r in roles]  # as the gains stack them
     slow = slow_residuals(h, xs, A_nom, timeline, tracks_order, session.frame_interval_s)
-    log_noise = platform_log.noise_as_camera_sees_it(session.frame_interval_s) if pose else None
+    log_noise = None
+    if pose:  # the log's noise (6,) and the frames over which it stays correlated; the smoother's own std
+        noise, correlated_s = platform_log.noise_as_camera_sees_it(session.frame_interval_s)
+        log_noise = (noise, correlated_s / session.frame_interval_s, np.sqrt(np.einsum("nii->ni", Ps[e]))[:, layout.angles])
     std_parts, info["slow_error_px"] = _systematic_std(h, xs[e], A_nom[e], cam_roles, setup.sigma_px, covs, pose,
                                                        A_S, timeline.grid_t, alignment, slow, log_noise)
     return _results(timeline, xs, Ps, std_parts, A_nom, layout, session, has_payload, pose, info)
@@ -171,7 +174,9 @@ def _systematic_std(h: MarkerProjector, x, A, cam_roles: list[np.ndarray], sigma
     std_timing, std_log = np.zeros_like(std_slow), np.zeros_like(std_slow)
     if pose:
         std_timing = timing_std(h, x, A, pose.suspension_rate(A_S, t), cam_roles, gains, clock_std(alignment, t))
-        std_log = log_noise_std(h, x, A, pose.suspension_sensitivity(A_S, t), cam_roles, gains, log_noise)
+        noise, frames, filter_std = log_noise
+        std_log = log_noise_std(h, x, A, pose.suspension_sensitivity(A_S, t), cam_roles, gains, noise,
+                                smoother_averaging(gains, sigma_px, filter_std, frames))
     rms = {name: np.round(np.degrees(np.sqrt(np.mean(s**2, 0))), 4)
            for name, s in (("calibration", std_calib), ("clock alignment", std_timing), ("slow tracking", std_slow),
                            ("log noise", std_log))}

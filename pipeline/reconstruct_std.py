@@ -238,16 +238,26 @@ def timing_std(h: MarkerProjector, x: np.ndarray, A: np.ndarray, A_rate: np.ndar
 
 
 def log_noise_std(h: MarkerProjector, x: np.ndarray, A: np.ndarray, dA: np.ndarray, cam_roles: list[np.ndarray],
-                  gains: list, channel_std: np.ndarray) -> np.ndarray:
+                  gains: list, channel_std: np.ndarray, averaging: np.ndarray) -> np.ndarray:
     """Per-frame std (N, a) rad of the angles from the platform log's own noise.
 
     dA (N, 6, 3): the suspension point's shift per unit of each log channel (roll, pitch, yaw in
     rad; surge, sway, heave in m); channel_std (6,): the noise left in the log as the
-    reconstruction reads it (PlatformLog.noise_as_camera_sees_it). Channels err independently,
-    and each frame is taken as its own draw (a conservative reading where a sparse log's
-    interpolation spreads one sample's noise over a few frames).
+    reconstruction reads it (PlatformLog.noise_as_camera_sees_it); averaging (N, a) in [0, 1]:
+    what the smoother keeps of an error that changes from frame to frame like this noise
+    (:func:`smoother_averaging`). Channels err independently.
     """
     var = np.zeros((len(x), h.layout.n_angles))
     for k in np.flatnonzero(channel_std > 0):
         var += (angles_per_shift(h, x, A, dA[:, k], cam_roles, gains) * channel_std[k]) ** 2
-    return np.sqrt(var)
+    return np.sqrt(var) * averaging
+
+
+def smoother_averaging(gains: list, sigma_px: np.ndarray, filter_std: np.ndarray, correlated_frames: float) -> np.ndarray:
+    """(N, a) in [0, 1]: how much of a per-frame error the smoother keeps, for an error that stays the
+    same over ``correlated_frames`` frames: its own std against one frame's least-squares std,
+    sqrt(sum_c sigma_c^2 diag(G_c G_c')), for white pixel noise, times sqrt(correlated_frames).
+    filter_std (N, a) rad: the smoother's std of the angles (white pixel noise)."""
+    single = np.sqrt(sum(sigma_px[c] ** 2 * np.einsum("nam,nam->na", G, G) for c, G, _ in gains))
+    kept = filter_std / np.maximum(single, 1e-15) * np.sqrt(max(correlated_frames, 1.0))
+    return np.clip(kept, 0.0, 1.0)

@@ -194,8 +194,9 @@ def test_clock_std_is_the_angles_response_to_a_clock_error(tmp_path):
 def test_log_noise_std_covers_what_the_log_noise_does_to_the_angles(tmp_path):
     """A 10 Hz log (not smoothed: slower than 4x the camera) with 0.02 deg of white noise on roll and
     pitch: its noise is measured from the log itself, and the angles' *_std_log_deg covers what that
-    noise moves them by (the same tracks through the clean log), conservatively (each frame its own draw):
-    measured 0.023 deg of noise, angle changes 0.037 / 0.039 deg rms against std_log 0.051 / 0.050."""
+    noise moves them by (the same tracks through the clean log): measured 0.023 deg of noise, angle
+    changes 0.037 / 0.039 deg rms against std_log 0.048 / 0.047 (the smoother keeps nearly all of a
+    noise that lasts four frames)."""
     offset = 3.25
     session = make_session(tmp_path / "s")
     cals = two_cameras()
@@ -208,7 +209,7 @@ def test_log_noise_std_covers_what_the_log_noise_does_to_the_angles(tmp_path):
     for name, frame in (("clean", clean), ("noisy", noisy)):
         frame.to_csv(tmp_path / f"{name}.csv", index=False)
         recs.append(reconstruct_exact(session, tracks, cals, read_platform_log(tmp_path / f"{name}.csv"), clock))
-    noise = np.degrees(read_platform_log(tmp_path / "noisy.csv").noise_as_camera_sees_it(session.frame_interval_s))
+    noise = np.degrees(read_platform_log(tmp_path / "noisy.csv").noise_as_camera_sees_it(session.frame_interval_s)[0])
     assert noise[:2] == pytest.approx([0.02, 0.02], rel=0.3) and noise[2:].max() == 0.0
     cols = ["theta1_deg", "psi1_deg"]
     change = np.sqrt(np.mean((recs[1].angles[cols].to_numpy() - recs[0].angles[cols].to_numpy()) ** 2, axis=0))
