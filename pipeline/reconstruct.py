@@ -35,7 +35,7 @@ from pipeline.ukf_model import ROLES, MarkerProjector, StateLayout, initial_angl
 log = logging.getLogger(__name__)
 
 ANGLE_COLUMNS = [f"{a}_deg" for a in ANGLES]
-STD_COLUMNS = [f"{a}_std_deg" for a in ANGLES]  # total: the four parts below in quadrature
+STD_COLUMNS = [f"{a}_std_deg" for a in ANGLES]  # total: the smoother's std and the four shares below, in quadrature
 FILTER_STD_COLUMNS = [f"{a}_std_filter_deg" for a in ANGLES]  # extension: the smoother's own std
 CALIB_STD_COLUMNS = [f"{a}_std_calib_deg" for a in ANGLES]  # extension: the calibration's share
 TIMING_STD_COLUMNS = [f"{a}_std_timing_deg" for a in ANGLES]  # extension: the clock alignment's share
@@ -148,13 +148,14 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
     cam_roles = [r[r < 2] for r in cam_roles]  # hook, payload: the pivot does not carry the angles
     tracks_order = [(c, int(r)) for c, roles in enumerate(cam_roles) for r in roles]  # as the gains stack them
     slow = slow_residuals(h, xs, A_nom, timeline, tracks_order, session.frame_interval_s)
+    state_std = np.sqrt(np.einsum("nii->ni", Ps[e]))  # (N, n) the smoother's std on the grid
     log_noise = None
     if pose:  # the log's noise (6,) and the frames over which it stays correlated; the smoother's own std
         noise, correlated_s = platform_log.noise_as_camera_sees_it(session.frame_interval_s)
-        log_noise = (noise, correlated_s / session.frame_interval_s, np.sqrt(np.einsum("nii->ni", Ps[e]))[:, layout.angles])
+        log_noise = (noise, correlated_s / session.frame_interval_s, state_std[:, layout.angles])
     std_parts, info["slow_error_px"] = _systematic_std(h, xs[e], A_nom[e], cam_roles, setup.sigma_px, covs, pose,
                                                        A_S, timeline.grid_t, alignment, slow, log_noise)
-    return _results(timeline, xs, Ps, std_parts, A_nom, layout, session, has_payload, pose, info)
+    return _results(timeline, xs, state_std, std_parts, A_nom, layout, session, has_payload, pose, info)
 
 
 def _systematic_std(h: MarkerProjector, x, A, cam_roles: list[np.ndarray], sigma_px, covs, pose, A_S, t, alignment,
@@ -306,9 +307,10 @@ def _warn_unstated(calibrations: dict[str, CameraCalibration], boards: list) -> 
                       "leaves that error out", camera, " nor of its ".join(unknown))
 
 
-def _results(timeline: Timeline, xs, Ps, std_parts, A_nom, layout: StateLayout, session, has_payload, pose,
+def _results(timeline: Timeline, xs, std, std_parts, A_nom, layout: StateLayout, session, has_payload, pose,
              info):
-    """Grid-row DataFrames and world-frame arrays from the smoothed states; std_parts: the std shares of
+    """Grid-row DataFrames and world-frame arrays from the smoothed states xs (E, n) and their std on the
+    grid (N, n); std_parts: the std shares of
     _systematic_std (PART_STD_COLUMNS' order), each (N, n_angles) rad, independent of the filter's and
     each other.
 
@@ -318,7 +320,7 @@ def _results(timeline: Timeline, xs, Ps, std_parts, A_nom, layout: StateLayout, 
     """
     rig = session.rig
     e = timeline.grid_event
-    x, std = xs[e], np.sqrt(np.einsum("nii->ni", Ps[e]))
+    x = xs[e]
     q, q_std, q_filter = (np.full((len(e), 4), np.nan) for _ in range(3))
     q_parts = [np.full((len(e), 4), np.nan) for _ in std_parts]  # in PART_STD_COLUMNS' order
     q[:, : layout.n_angles] = x[:, layout.angles]
