@@ -162,15 +162,16 @@ def _systematic_std(h: MarkerProjector, x, A, cam_roles: list[np.ndarray], sigma
                     slow: tuple[np.ndarray, np.ndarray], log_noise) -> tuple[tuple[np.ndarray, ...], float]:
     """The calibration's, the clock alignment's, the tracker's slow errors' and the platform log's noise
     shares of the std, each (N, n_angles) rad (calibration zero when not asked for (covs None), clock and
-    log zero without a platform log, slow tracking zero unless the calibrations are exact), from one set
-    of per-camera gains; and the cameras' slow disagreement sigma_b (px, reconstruct_bias)."""
+    log zero without a platform log), from one set of per-camera gains; and the slow errors' sigma_b
+    (px, reconstruct_bias) the share was made with."""
     gains = camera_gains(h, x, A, cam_roles, sigma_px)
     pixel_covs = pixel_covariances(h, x, A, cam_roles, covs) if covs is not None else None
     H, G, C = stacked(gains, pixel_covs)
     measured = slow_error_sigma(*slow, H, G, C)
     sigma_b = SLOW_ERROR_PRIOR_PX if measured is None else measured
     exact = C is None or not C.any()  # else the disagreement holds the calibrations' errors too (reconstruct_bias)
-    std_slow = slow_error_std(G, sigma_b if exact else 0.0)
+    added = sigma_b if exact else min(sigma_b, SLOW_ERROR_PRIOR_PX)
+    std_slow = slow_error_std(G, added)
     std_calib = calibration_std_of(gains, pixel_covs) if covs is not None else np.zeros_like(std_slow)
     std_timing, std_log = np.zeros_like(std_slow), np.zeros_like(std_slow)
     if pose:
@@ -184,8 +185,8 @@ def _systematic_std(h: MarkerProjector, x, A, cam_roles: list[np.ndarray], sigma
     log.info("reconstruct: std (rms, deg) of the %s; slow tracking errors %.3f px (%s; %s)",
              "; ".join(f"{k} {v}" for k, v in rms.items()), sigma_b,
              "assumed: one camera cannot disagree" if measured is None else "the cameras' disagreement",
-             "added: exact calibrations" if exact else "not added: the calibration term covers it")
-    return (std_calib, std_timing, std_slow, std_log), sigma_b
+             "added: exact calibrations" if exact else f"{added:.3f} px added: the rest is the calibrations' own")
+    return (std_calib, std_timing, std_slow, std_log), added
 
 
 LAG_PASSES = 3  # filter passes at most to measure and take out the picture lags

@@ -18,13 +18,13 @@ means' share of the white noise. sigma_b^2 is pooled over the record; the angles
 then sigma_b^2 G G'. One camera leaves no disagreement to measure (tr(P'P) ~ 0): sigma_b is then
 SLOW_ERROR_PRIOR_PX.
 
-The share is added only where the calibrations are exact (C = 0: a calibration file stating no
-uncertainty, as a synthetic or externally surveyed one does). With estimated calibrations the
-disagreement is mostly theirs and not isotropic: on a 320 x 240 round trip the cameras
-disagreed 3x more than the calibrations' covariance predicts while the angles' errors were
-half their calibration std, and spreading that excess over the angles made the std 2.5-8.5x
-the error. There sigma_b is logged, and the calibration term (somewhat large in the angles'
-directions, docs/benchmarks.md) covers the tracker's slow errors on the ensembles.
+Where the calibrations are exact (C = 0: a calibration file stating no uncertainty, as a
+synthetic or externally surveyed one does) the whole sigma_b is the tracker's. With estimated
+calibrations the disagreement is mostly theirs and not isotropic: on a 320 x 240 round trip the
+cameras disagreed 3x more than the calibrations' covariance predicts while the angles' errors
+were half their calibration std, and spreading all of that over the angles made the std 2.5-8.5x
+the error. There sigma_b counts as tracking up to SLOW_ERROR_PRIOR_PX, the size the tracker's
+slow errors had where they could be measured; the rest is the calibrations' own excess.
 """
 
 from __future__ import annotations

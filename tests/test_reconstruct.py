@@ -292,8 +292,9 @@ def test_calibration_std_covers_calibration_errors(tmp_path):
         std_calib.append(rec.angles[[c for c in COLUMNS if c.endswith("_std_calib_deg")]].median().to_numpy())
     total = rec.angles[STD_COLS].to_numpy()
     filt = rec.angles[[c for c in COLUMNS if c.endswith("_std_filter_deg")]].to_numpy()
-    np.testing.assert_allclose(total**2, filt**2 + rec.angles[[c for c in COLUMNS if c.endswith("_std_calib_deg")]]
-                               .to_numpy() ** 2, rtol=1e-9)
+    shares = [rec.angles[[c for c in COLUMNS if c.endswith(f"_std_{part}_deg")]].to_numpy()
+              for part in ("calib", "timing", "slow", "log")]
+    np.testing.assert_allclose(total**2, filt**2 + sum(share**2 for share in shares), rtol=1e-9)
     ratio = np.sqrt(np.mean(np.square(std_calib), axis=0) / np.mean(np.square(offsets), axis=0))
     assert np.all((ratio > 0.4) & (ratio < 2.5)), ratio  # 6 draws x 4 angles: a loose band
 

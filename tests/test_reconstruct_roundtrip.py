@@ -17,6 +17,7 @@ import pytest
 from calibration import calibrate_camera
 from calibration.io import load_calibration
 from pipeline.reconstruct import reconstruct
+from pipeline.reconstruct_bias import SLOW_ERROR_PRIOR_PX
 from pipeline.session import ANGLES, load_session
 from pipeline.synth import synthesize
 from pipeline.track import track_session
@@ -106,8 +107,10 @@ def test_two_colour_cameras_with_estimated_calibration(colour):
     cals = {c.name: calibrate_camera(session, c) for c in session.cameras}
     rec = reconstruct(session, tracks, cals)
     assert_reconstruction_ok(session, rec, 0.1, max_ratio=3.0)
-    # estimated calibrations: the cameras' disagreement is mostly theirs, so no slow-tracking share
-    assert rec.info["slow_error_px"] > 0 and (rec.angles[[f"{a}_std_slow_deg" for a in ANGLES]] == 0).all().all()
+    # estimated calibrations: the cameras' disagreement (0.104 px beyond the calibrations' here) is mostly
+    # theirs; only up to the tracker's measured size counts as tracking
+    assert rec.info["slow_error_px"] == SLOW_ERROR_PRIOR_PX
+    assert (rec.angles[[f"{a}_std_slow_deg" for a in ANGLES]] > 0).all().all()
 
 
 def test_slow_tracking_errors_measured_and_in_the_std(colour):
