@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import difflib
 import logging
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -292,6 +293,9 @@ def _build_cameras(r: _Reader, raw: dict, folder: Path, required: bool) -> tuple
         c = r.table(item, "camera", f"camera[{i}]")
         if c["name"] in names:
             raise r.fail(f"camera[{i}].name", f"duplicate camera name '{c['name']}'")
+        # the name is a file name: results/calibration/<camera>.json
+        if not c["name"].strip() or c["name"] in (".", "..") or re.search(r"[/\\\x00]", c["name"]):
+            raise r.fail(f"camera[{i}].name", f"camera name '{c['name']}' must be a plain file name (no '/', '\\', or '..')")
         names.add(c["name"])
         source = folder / c["source"]
         cameras.append(Camera(

@@ -63,6 +63,8 @@ def test_defaults_for_a_minimal_single_pendulum(write_session):
     (r"sea_state", "sea_state = 9", "simulation.excitation.sea_state"),
     (r"role = \"hook\"", "role = \"crane\"", "marker[0].role"),
     (r"bgr = \[40, 40, 200\]", "bgr = [40, 40, 300]", "marker[0].bgr"),
+    (r"name = \"cam0\"", "name = \"left/cam0\"", "camera[0].name"),  # it names results/calibration/<camera>.json
+    (r"name = \"cam0\"", "name = \"..\"", "camera[0].name"),
 ])
 def test_bad_value_is_one_line_naming_file_and_key(write_session, example_toml, pattern, new, key):
     folder = write_session(replace_line(example_toml, pattern, new))
