@@ -32,6 +32,8 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
 import align_fit_synth as synth  # noqa: E402
 from pipeline import fit as fitmod  # noqa: E402
+from pipeline import fit_problem  # noqa: E402
+from pipeline.fit_params import apply_values  # noqa: E402
 from pipeline.fit_data import initial_state, window  # noqa: E402
 from pipeline.model import log_motion, params_from_session, simulate, sinusoidal_motion  # noqa: E402
 from pipeline.platform_log import read_platform_log  # noqa: E402
@@ -43,13 +45,13 @@ FREE = '\n[fit]\nfree = ["k_l", "rig.damping.theta1_n_m_s", "rig.damping.theta2_
        '"simulation.initial_rate_deg_s.theta2", "simulation.initial_rate_deg_s.psi2"]\n'
 
 
-class _BaselineProblem(fitmod._Problem):
+class _BaselineProblem(fit_problem.Problem):
     """The same residuals, integrated by solve_ivp over the pure-Python reference model."""
 
     def simulate(self, x):
-        model, q0, qd0, _ = fitmod.apply_values(self.params, self.table, {p.name: v for p, v in zip(self.free, x)})
-        return np.degrees(simulate_reference(model, self.motion, q0, qd0, self.data.t, rtol=fitmod.SIM_TOL,
-                                             atol=fitmod.SIM_TOL, method="RK45"))
+        model, q0, qd0, _ = apply_values(self.params, self.table, {p.name: v for p, v in zip(self.free, x)})
+        return np.degrees(simulate_reference(model, self.motion, q0, qd0, self.data.t, rtol=fit_problem.SIM_TOL,
+                                             atol=fit_problem.SIM_TOL, method="RK45"))
 
 
 def main() -> None:

@@ -22,12 +22,13 @@ import pandas as pd
 from scipy.optimize import least_squares
 
 from pipeline.errors import StageError
-from pipeline.fit_params import Parameter, apply_values, fixed_start, free_parameters, parameter_table
+from pipeline.fit_params import Parameter, fixed_start, free_parameters, parameter_table
 from pipeline.fit_residuals import angle_metrics, coloured_covariance, minima_spread, swing_metrics, whiteness
-from pipeline.fit_data import (FitData, covered, excitation, from_window_start, initial_state, offset_prior,
-                                window)
+from pipeline.fit_data import (FitData, covered, excitation, from_window_start, initial_state, lag_prior,
+                                offset_prior, window)
 from pipeline.fit_motion import excitation_motion, renoised
-from pipeline.model import params_from_session, simulate
+from pipeline.fit_problem import Problem
+from pipeline.model import params_from_session
 from pipeline.platform_log import PlatformLog
 from pipeline.session import ANGLES
 from pipeline.progress import progress
@@ -35,8 +36,6 @@ from pipeline.progress import progress
 log = logging.getLogger(__name__)
 
 F_SCALE = 2.5  # soft_l1 knee, in weighted (std) units
-FD_REL = 3e-3  # forward-difference step, relative to max(|x|, typical size)
-SIM_TOL = 1e-8  # rtol = atol of the simulations inside the fit
 # A first, cheap pass on the window's start brings far-off start values close; the full
 # window then needs a few iterations only (most of a cold fit's iterations are far away).
 COARSE_WINDOW_S, COARSE_FTOL, FTOL = 15.0, 1e-4, 1e-6
@@ -45,8 +44,6 @@ INPUT_DRAWS, INPUT_SEED = 16, 0  # the log-noise bootstrap (_input_covariance)
 RESTART_STD = 2.0  # restarts from the solution +- this many std along its least-determined direction
 SAME_BASIN_STD = 0.5  # a restart that ends closer than this (in std, every parameter) found the same minimum
 SIGNIFICANT_COST = 2.0  # a restart's minimum replaces the first one when its cost is lower by this many c2
-TYPICAL = (("rig.damping.", 0.1), ("antiswing.k_l", 0.1), ("antiswing.pretension_n", 1.0), ("simulation.", 1.0),
-           ("fit.time_offset_s", 0.01))
 
 
 @dataclass
@@ -73,104 +70,6 @@ class FitResult:
         }
 
 
-class _Problem:
-    """Weighted residuals (M,) of the free parameters x (session units), with a parallel Jacobian.
-
-    x = (model parameters of ``table`` that are free, then one measurement offset (deg) per
-    angle of ``offset_prior_deg`` > 0). The offsets are the reconstruction's constant
-    calibration error: the measured angle is modelled as simulation + offset, each offset
-    with a Gaussian prior N(0, offset_prior_deg^2) as an extra residual row.
-    """
-
-    def __init__(self, params, table: list[Parameter], motion, data: FitData, motion_clock, pool,
-                 offset_prior_deg: np.ndarray | None = None):
-        self.params, self.table, self.motion, self.data, self.pool = params, table, motion, data, pool
-        self.clock = motion_clock  # (offset_s, drift_ppm) of a log motion, None otherwise
-        self.free = [p for p in table if p.free]
-        self.mask = np.isfinite(data.y) & (data.w > 0)
-        prior = np.zeros(4) if offset_prior_deg is None else np.asarray(offset_prior_deg, float)
-        self.prior_deg = prior  # (4,)
-        self.offset_angles = np.nonzero(prior > 0)[0]  # (k,)
-        self.offset_prior = prior[self.offset_angles]
-        self.x_scale = np.r_[[max(abs(p.value), _typical(p)) for p in self.free], self.offset_prior]
-        self.steps = FD_REL * self.x_scale[:len(self.free)]
-        self._cache: tuple[np.ndarray, np.ndarray] | None = None
-        self.n_simulations = 0  # counted on the calling thread only
-
-    @property
-    def x0(self) -> np.ndarray:
-        return np.r_[[p.value for p in self.free], np.zeros(self.offset_angles.size)]
-
-    @property
-    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        k = self.offset_angles.size
-        return (np.r_[[p.lower for p in self.free], np.full(k, -np.inf)],
-                np.r_[[p.upper for p in self.free], np.full(k, np.inf)])
-
-    def offsets(self, x: np.ndarray) -> np.ndarray:
-        """The measurement offsets (4,) deg in x (0 for angles without one)."""
-        out = np.zeros(4)
-        out[self.offset_angles] = x[len(self.free):]
-        return out
-
-    def simulate(self, x: np.ndarray) -> np.ndarray:
-        """Simulated angles (N, 4) deg; NaN where the integration failed."""
-        model, q0, qd0, dt = apply_values(self.params, self.table, {p.name: v for p, v in zip(self.free, x)})
-        motion = self.motion if self.clock is None else self.motion.retimed(self.clock[0] + dt, self.clock[1])
-        try:
-            return np.degrees(simulate(model, motion, q0, qd0, self.data.t, rtol=SIM_TOL, atol=SIM_TOL,
-                                       with_forces=False).q)
-        except StageError as exc:  # a wild trial point: score it badly rather than stop the fit
-            log.debug("fit: trial simulation failed (%s)", exc)
-            return np.full(self.data.y.shape, np.nan)
-
-    def predict(self, x: np.ndarray) -> np.ndarray:
-        """The fitted prediction of the measured angles (N, 4) deg: simulation + measurement offsets."""
-        return self.simulate(x) + self.offsets(x)
-
-    def residuals(self, x: np.ndarray) -> np.ndarray:
-        if self._cache is not None and np.array_equal(self._cache[0], x):
-            return self._cache[1]
-        r = self._weighted(self.simulate(x), x)
-        self.n_simulations += 1
-        self._cache = (x.copy(), r)
-        return r
-
-    def _weighted(self, sim: np.ndarray, x: np.ndarray) -> np.ndarray:
-        """Data rows in time order (angles interleaved), then the offsets' prior rows."""
-        r = ((sim + self.offsets(x) - self.data.y) * self.data.w)[self.mask]
-        return np.r_[np.nan_to_num(r, nan=1e3), x[len(self.free):] / self.offset_prior]
-
-    def jacobian(self, x: np.ndarray) -> np.ndarray:
-        """(M, n_free): forward differences for the model (stepping inward at an upper bound), exact for offsets."""
-        f0 = self.residuals(x)
-        n = len(self.free)
-        steps = np.array([-h if xi + h > p.upper else h for xi, h, p in zip(x, self.steps, self.free)])
-        trials = [x + np.eye(x.size)[i] * steps[i] for i in range(n)]
-        cols = list(self.pool.map(lambda xt: self._weighted(self.simulate(xt), xt), trials))
-        self.n_simulations += len(trials)
-        model = [(c - f0) / h for c, h in zip(cols, steps)]
-        m = int(self.mask.sum())
-        offsets = []
-        for j, (i, prior) in enumerate(zip(self.offset_angles, self.offset_prior)):
-            col = np.zeros(f0.size)
-            col[:m] = np.where(self.mask, self.data.w * (np.arange(4) == i), 0.0)[self.mask]
-            col[m + j] = 1.0 / prior
-            offsets.append(col)
-        return np.stack(model + offsets, axis=1)
-
-    @property
-    def series(self) -> np.ndarray:
-        """The angle (0-3) of each residual row; the prior rows are series 4, 5, ..."""
-        return np.r_[np.nonzero(self.mask)[1], 4 + np.arange(self.offset_angles.size)]
-
-
-def _typical(p: Parameter) -> float:
-    if p.name.startswith("rig.") and p.name.endswith("_cable_m"):
-        return p.value
-    return next(size for prefix, size in TYPICAL if p.name.startswith(prefix))
-
-
 def fit_session(session, aligned: pd.DataFrame, platform_log: PlatformLog | None, alignment: dict | None) -> FitResult:
     """Fit the free parameters of session.fit to ``aligned`` (angles.csv columns + roll_deg, pitch_deg)."""
     started = time.perf_counter()
@@ -187,20 +86,24 @@ def fit_session(session, aligned: pd.DataFrame, platform_log: PlatformLog | None
     if not any(p.free for p in table):
         raise StageError(f"{session.toml_path}: key 'fit.free': no free parameter left to fit")
     with ThreadPoolExecutor(N_THREADS) as pool:
-        problem, res, counts = _solve(_Problem(params, table, motion, data, clock, pool, offset_prior(aligned, data, t_ref)))
+        problem, res, counts = _solve(Problem(params, table, motion, data, clock, pool, offset_prior(aligned, data, t_ref),
+                                               lag_prior(session, data)))
         log_noise = platform_log if clock is not None else None
         res, std, corr, std_summary = _other_basins(problem, res, log_noise, counts)
     n = len(problem.free)
     fitted = [replace(p, value=float(v)) for p, v in zip(problem.free, res.x)]
     table = [next((f for f in fitted if f.name == p.name), p) for p in table]
     sim = problem.predict(res.x)
+    k = n + problem.offset_angles.size
     offsets = {ANGLES[i]: {"value": float(v), "std": float(e), "prior_std": float(prior)}
-               for i, v, e, prior in zip(problem.offset_angles, res.x[n:], std[n:], problem.offset_prior)}
+               for i, v, e, prior in zip(problem.offset_angles, res.x[n:k], std[n:k], problem.offset_prior)}
+    lags = {ANGLES[i]: {"value_s": float(v), "std_s": float(e), "prior_std_s": float(prior)}
+            for i, v, e, prior in zip(problem.lag_angles, res.x[k:], std[k:], problem.lag_prior)}
     info = {"cost": float(res.cost), **{k: int(v) for k, v in counts.items()}, "status": int(res.status),
             "message": str(res.message), "loss": "soft_l1", "f_scale": F_SCALE, "n_samples": int(problem.mask.sum()),
             "window_s": [t_ref, t_ref + float(data.t[-1])], "excitation": source,
             "excitation_smoothing": smoothing, "std_method": std_summary.pop("method"), "std_detail": std_summary,
-            "alignment_offset_s": aligned_offset, "measurement_offsets": offsets,
+            "alignment_offset_s": aligned_offset, "measurement_offsets": offsets, "measurement_lags": lags,
             "wall_s": time.perf_counter() - started}
     log.info("fit: %d free parameters, cost %.4g, %d simulations, %.2f s", len(fitted), res.cost,
              info["n_simulations"], info["wall_s"])
@@ -208,7 +111,7 @@ def fit_session(session, aligned: pd.DataFrame, platform_log: PlatformLog | None
                    FitData(data.t + t_ref, data.y, data.w), sim, info)
 
 
-def _solve(problem: _Problem):
+def _solve(problem: Problem):
     """Bounded robust least squares, coarse pass first when the window is long.
 
     Returns the problem, the final least_squares result and the evaluation counts of both passes.
@@ -225,13 +128,13 @@ def _counted(jacobian, bar):
     return jac
 
 
-def _solve_passes(problem: _Problem, bar):
+def _solve_passes(problem: Problem, bar):
     x, d = problem.x0, problem.data
     counts = {"nfev": 0, "njev": 0, "n_simulations": 0}
     if d.t[-1] - d.t[0] > 2 * COARSE_WINDOW_S:
         short = d.t <= d.t[0] + COARSE_WINDOW_S
-        coarse = _Problem(problem.params, problem.table, problem.motion, FitData(d.t[short], d.y[short], d.w[short]),
-                          problem.clock, problem.pool, problem.prior_deg)
+        coarse = Problem(problem.params, problem.table, problem.motion, FitData(d.t[short], d.y[short], d.w[short]),
+                          problem.clock, problem.pool, problem.prior_deg, problem.lag_prior_all)
         first = _robust_solve(coarse, x, _counted(coarse.jacobian, bar), COARSE_FTOL)
         x = first.x
         counts = {"nfev": first.nfev, "njev": first.njev or 0, "n_simulations": coarse.n_simulations}
@@ -241,14 +144,14 @@ def _solve_passes(problem: _Problem, bar):
     return problem, res, counts
 
 
-def _robust_solve(problem: _Problem, x0: np.ndarray, jac, ftol: float):
+def _robust_solve(problem: Problem, x0: np.ndarray, jac, ftol: float):
     """The fit's one solver call: bounded trf with the soft_l1 loss from x0 (clipped into the bounds)."""
     lower, upper = problem.bounds
     return least_squares(problem.residuals, np.clip(x0, lower, upper), jac=jac, bounds=(lower, upper), method="trf",
                          loss="soft_l1", f_scale=F_SCALE, x_scale=problem.x_scale, ftol=ftol)
 
 
-def _restart(problem: _Problem, x0: np.ndarray, counts: dict, ftol: float):
+def _restart(problem: Problem, x0: np.ndarray, counts: dict, ftol: float):
     """One full-window solve from x0; its evaluations added to counts."""
     before = problem.n_simulations
     res = _robust_solve(problem, x0, problem.jacobian, ftol)
@@ -258,7 +161,7 @@ def _restart(problem: _Problem, x0: np.ndarray, counts: dict, ftol: float):
     return res
 
 
-def _other_basins(problem: _Problem, res, platform_log: PlatformLog | None, counts: dict):
+def _other_basins(problem: Problem, res, platform_log: PlatformLog | None, counts: dict):
     """Look for other minima; keep the first unless one is clearly lower; widen the std by their spread.
 
     A long, weakly damped record can leave the damping in a flat valley with more than one
@@ -302,7 +205,7 @@ def _other_basins(problem: _Problem, res, platform_log: PlatformLog | None, coun
     return res, std, corr, summary
 
 
-def _uncertainty(problem: _Problem, res, platform_log: PlatformLog | None) -> tuple[np.ndarray, np.ndarray, dict]:
+def _uncertainty(problem: Problem, res, platform_log: PlatformLog | None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Std (n,), correlation (n, n) and a summary of the free parameters' uncertainty.
 
     The data's share allows for coloured residuals (fit_residuals.coloured_covariance):
@@ -327,7 +230,7 @@ def _uncertainty(problem: _Problem, res, platform_log: PlatformLog | None) -> tu
     return std, np.nan_to_num(corr), summary
 
 
-def _input_covariance(problem: _Problem, res, platform_log: PlatformLog) -> np.ndarray:
+def _input_covariance(problem: Problem, res, platform_log: PlatformLog) -> np.ndarray:
     """Covariance (n, n) of the free parameters from the platform log's noise: a linearised bootstrap.
 
     The model is driven by the denoised log, so the logger's noise becomes a random forcing
@@ -348,8 +251,8 @@ def _input_covariance(problem: _Problem, res, platform_log: PlatformLog) -> np.n
     shifts = []
     for _ in range(INPUT_DRAWS):
         motion, _ = excitation_motion(renoised(platform_log, rng), offset, drift, problem.data.t[0], problem.data.t[-1])
-        redraw = _Problem(problem.params, problem.table, motion, problem.data, problem.clock, problem.pool,
-                          problem.prior_deg)
+        redraw = Problem(problem.params, problem.table, motion, problem.data, problem.clock, problem.pool,
+                          problem.prior_deg, problem.lag_prior_all)
         shifts.append(step @ ((redraw.residuals(res.x) - res.fun) * scale))
     return np.atleast_2d(np.cov(np.array(shifts), rowvar=False))
 

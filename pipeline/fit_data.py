@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.errors import DataError, StageError
+from pipeline.frames import inter_frame_codec
 from pipeline.fit_motion import excitation_motion
 from pipeline.model import sinusoidal_motion, still_motion
 from pipeline.model.motion import PlatformMotion
@@ -23,6 +24,11 @@ from pipeline.session import ANGLES
 log = logging.getLogger(__name__)
 
 STD_FLOOR_DEG = 0.02  # no sample weighs more than 1 / 0.02 deg
+# Prior std of each angle's lag when a camera's video predicts frames from earlier ones: the picture
+# lag the reconstruction cannot take out (the intra pictures' own, or all of it on records too short
+# to measure it). Four 12 s sea5 mp4v seeds (benchmarks/bench_honesty.py), reconstructed angles against
+# the truth: theta1 / psi1 / theta2 / psi2 lagged by 0.3-0.8 / 0.2-0.9 / 1.1-1.8 / -1.1-1.4 ms.
+INTER_FRAME_LAG_PRIOR_S = 1.5e-3
 INITIAL_WINDOW_S = 0.5  # the start state is a cubic fitted to this much of the record
 
 
@@ -126,3 +132,14 @@ def offset_prior(aligned: pd.DataFrame, data: FitData, t_ref: float) -> np.ndarr
             v = v[np.isfinite(v)]
             prior[i] = float(np.sqrt(np.mean(v ** 2))) if v.size else 0.0
     return prior
+
+
+def lag_prior(session, data: FitData) -> np.ndarray:
+    """Prior std (4,) s of each measured angle's lag: INTER_FRAME_LAG_PRIOR_S when some camera's
+    video predicts frames from earlier ones (frames.inter_frame_codec), else 0 (no lag term)."""
+    try:
+        inter = any(inter_frame_codec(c) for c in session.cameras)
+    except DataError:
+        inter = False
+    measured = np.isfinite(data.y).any(axis=0)
+    return np.where(measured & inter, INTER_FRAME_LAG_PRIOR_S, 0.0)

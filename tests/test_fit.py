@@ -209,3 +209,33 @@ def test_a_fixed_initial_state_is_the_sessions_at_the_record_start(tmp_path, cap
         assert par["simulation.initial_rate_deg_s.psi2"]["value"] == 0.0
     else:
         assert "the initial state is fixed but the window starts at 1.0" in caplog.text
+
+
+def test_fit_estimates_an_inter_frame_codecs_angle_lag(tmp_path, monkeypatch):
+    """theta2 measured 3 ms late (a picture lag): with a camera on inter-frame video the fit
+    models each angle's lag (prior INTER_FRAME_LAG_PRIOR_S) and recovers it; without the lag
+    term the same data put the payload's damping 37 % off (z +10)."""
+    import pipeline.fit_data as fit_data
+
+    truth_s, guess_s = _sessions(tmp_path, '["damping", "k_l", "initial_state"]')
+    truth = params_from_session(truth_s)
+    motion = sinusoidal_motion(truth_s.simulation.excitation)
+    t = np.arange(0.0, 20.0, synth.FRAME_S)
+    aligned = synth.measured_angles(truth, motion, [10] * 4, [0] * 4, t)
+    fine_t = np.arange(0.0, 20.0, 1e-3)  # the clean swing, finely sampled, to read theta2 3 ms late
+    fine = synth.measured_angles(truth, motion, [10] * 4, [0] * 4, fine_t, noise_deg=0.0)["theta2_deg"]
+    aligned["theta2_deg"] += np.interp(t - 3e-3, fine_t, fine) - np.interp(t, fine_t, fine)
+    monkeypatch.setattr(fit_data, "inter_frame_codec", lambda camera: "mp4v")
+    out = fit_session(guess_s, aligned, None, None).to_json()
+    lags = out["measurement_lags"]
+    assert set(lags) == set(ANGLES) and lags["theta2"]["prior_std_s"] == fit_data.INTER_FRAME_LAG_PRIOR_S
+    assert abs(lags["theta2"]["value_s"] - 3e-3) < 2 * lags["theta2"]["std_s"]
+    assert lags["theta2"]["std_s"] < fit_data.INTER_FRAME_LAG_PRIOR_S  # the data, not the prior, set it
+    assert all(abs(lags[a]["value_s"]) < 2 * lags[a]["std_s"] for a in ("theta1", "psi1", "psi2"))
+    assert out["parameters"]["rig.damping.theta2_n_m_s"]["value"] == pytest.approx(0.5, rel=0.15)
+
+    monkeypatch.setattr(fit_data, "inter_frame_codec", lambda camera: None)  # PNG frames: no lag term
+    plain = fit_session(guess_s, aligned, None, None).to_json()
+    assert plain["measurement_lags"] == {}
+    off = plain["parameters"]["rig.damping.theta2_n_m_s"]
+    assert off["value"] - 0.5 > max(0.25 * 0.5, 4 * off["std"])

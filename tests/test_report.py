@@ -116,6 +116,15 @@ def test_other_local_minima_are_mentioned_only_when_found(report, tmp_path):
     assert "1 other local minimum(s) (cost -3.32 against the reported one)" in body
 
 
+def test_measurement_lags_are_tabled_in_ms_only_when_fitted(report, tmp_path):
+    results, _ = report
+    session = load_session(write_session(tmp_path / "s"))
+    res = load_results(results, session)
+    assert "measurement lag" not in fit_section(session, res)[2]
+    res.fit["measurement_lags"] = {"theta2": {"value_s": 1.2e-3, "std_s": 0.8e-3, "prior_std_s": 1.5e-3}}
+    assert "<td>theta2</td><td>1.2</td><td>0.8</td><td>1.5</td>" in fit_section(session, res)[2]
+
+
 def test_platform_motion_reads_only_the_logs_stretch_around_the_record(tmp_path):
     """A logger left running (here 2 h at 50 Hz around a 4 s record): only the record's stretch, plus
     a margin, is splined, and the motion there is the same as from the log cut by hand."""

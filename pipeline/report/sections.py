@@ -189,6 +189,10 @@ def fit_section(session: Session, res: Results):
                for a, o in (res.fit.get("measurement_offsets") or {}).items()]
     if offsets:
         body += table(["angle", "measurement offset (°)", "std (1σ)", "prior std (calibration)"], offsets)
+    lags = [[a, *(1e3 * v if v is not None else None for v in (g.get("value_s"), g.get("std_s"), g.get("prior_std_s")))]
+            for a, g in (res.fit.get("measurement_lags") or {}).items()]
+    if lags:
+        body += table(["angle", "measurement lag (ms)", "std (1σ)", "prior std (inter-frame video)"], lags)
     body += ('<p class="note">fit % = 100 · (1 − ‖y − ŷ‖ / ‖y − mean y‖), ŷ the simulation plus the measurement '
              f'offset (the calibration\'s constant error per angle). Std: {res.fit.get("std_method", "–")}.'
              f'{_minima_note(res.fit)}</p>')
@@ -217,8 +221,9 @@ def _codec_caution(session: Session) -> str:
     return ('<p class="caution">Caution: ' + ", ".join(named) + " recorded with inter-frame video compression. "
             "Its predicted frames make tracked centres lag the motion by up to a few ms, differently per marker, "
             "and the fit reads a relative lag of hook and payload as damping. The pipeline takes out the lag it "
-            "measures against the intra frames, yet on the sea5 sample the payload's in-plane damping stays "
-            "1.8 std high (3.4 before). Identify damping from PNG frames or FFV1 / MJPG video (docs/fit.md).</p>")
+            "measures against the intra frames, and the fit models what is left as a lag per angle (the table "
+            "above), whose uncertainty widens the damping's std. Identify damping from PNG frames or FFV1 / MJPG "
+            "video where you can (docs/fit.md).</p>")
 
 
 def _bounds(b) -> str:
