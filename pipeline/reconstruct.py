@@ -21,7 +21,7 @@ from pipeline.log_once import warn_once
 from pipeline.model.geometry import rig_points
 from pipeline.platform_log import PlatformLog
 from pipeline.reconstruct_inputs import (PlatformPose, Timeline, build_timeline, clock_std, measurement_rows,
-                                         pixel_noise_guess, usable_alignment)
+                                         pivot_is_observable, pixel_noise_guess, usable_alignment)
 from pipeline.reconstruct_bias import (SLOW_ERROR_PRIOR_PX, predicted_pixels, slow_error_sigma, slow_error_std,
                                       slow_residuals, stacked)
 from pipeline.reconstruct_std import (board_corners, camera_gains, parameter_cov, pixel_covariances,
@@ -89,7 +89,7 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
     cameras = list(calibrations)
     align = usable_alignment(platform_log, alignment)
     pose = PlatformPose(platform_log.as_camera_sees_it(session.frame_interval_s), *align) if align else None
-    has_pivot = session.marker("pivot") is not None and pose is None
+    has_pivot = pose is None and pivot_is_observable(session, tracks, cameras)
     rows = measurement_rows(session, tracks, cameras, use_pivot=has_pivot)
     if pose:  # beyond the log A(t) is unknown: such pixels would pull the smoother's last covered rows
         rows = rows[pose.covers(rows["t_s"].to_numpy(float))].reset_index(drop=True)
@@ -145,7 +145,9 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
         covs = [parameter_cov(calibrations[c], b) for c, b in zip(cameras, boards)]
         _warn_unstated(calibrations, boards)
     cam_roles = [np.unique(rows.loc[rows["cam"] == c, "role"].to_numpy()) for c in range(len(cameras))]
-    cam_roles = [r[r < 2] for r in cam_roles]  # hook, payload: the pivot does not carry the angles
+    # hook, payload, and the pivot where its offset is a state (its pixels then take up the calibration
+    # and slow errors that move dA rather than the angles: reconstruct_std.camera_gains)
+    cam_roles = [r if layout.pivot else r[r < 2] for r in cam_roles]
     tracks_order = [(c, int(r)) for c, roles in enumerate(cam_roles) for r in roles]  # as the gains stack them
     slow = slow_residuals(h, xs, A_nom, timeline, tracks_order, session.frame_interval_s)
     state_std = np.sqrt(np.einsum("nii->ni", Ps[e]))  # (N, n) the smoother's std on the grid
@@ -171,8 +173,9 @@ def _systematic_std(h: MarkerProjector, x, A, cam_roles: list[np.ndarray], sigma
     sigma_b = SLOW_ERROR_PRIOR_PX if measured is None else measured
     exact = C is None or not C.any()  # else the disagreement holds the calibrations' errors too (reconstruct_bias)
     added = sigma_b if exact else min(sigma_b, SLOW_ERROR_PRIOR_PX)
-    std_slow = slow_error_std(G, added)
-    std_calib = calibration_std_of(gains, pixel_covs) if covs is not None else np.zeros_like(std_slow)
+    n_angles = h.layout.n_angles
+    std_slow = slow_error_std(G, added)[:, :n_angles]
+    std_calib = calibration_std_of(gains, pixel_covs, n_angles) if covs is not None else np.zeros_like(std_slow)
     std_timing, std_log = np.zeros_like(std_slow), np.zeros_like(std_slow)
     if pose:
         std_timing = timing_std(h, x, A, pose.suspension_rate(A_S, t), cam_roles, gains, clock_std(alignment, t))

@@ -10,7 +10,7 @@ error on two free-swing ensembles (within 2 std: 73-91 %).
 Part of a slow error moves the angles (the rig can be posed to fit it); the rest leaves the
 cameras disagreeing, which the smoothed residuals show. Model: every track axis (camera x
 marker x u/v) errs by its own slow b ~ N(0, sigma_b^2). Per grid frame, with the stacked
-gains G (a, m) and sensitivities H (m, a) of reconstruct_std.camera_gains and P = I - H G
+gains G (p, m) and sensitivities H (m, p) of reconstruct_std.camera_gains (p: angles, pivot offset) and P = I - H G
 (the part of a pixel shift no pose of the rig absorbs), the residuals averaged over WINDOW_S
 have E |rbar|^2 = sigma_b^2 tr(P'P) + tr(P C P') + w, where C is the calibration's pixel
 covariance (its disagreement is the calibration term's, not the tracker's) and w the window

@@ -12,6 +12,7 @@ import numpy as np
 import pandas as pd
 from scipy.interpolate import CubicSpline
 
+from pipeline.log_once import warn_once
 from pipeline.model.geometry import ship_to_world
 from pipeline.platform_log import PlatformLog, platform_time
 from pipeline.session import Session
@@ -62,6 +63,31 @@ def measurement_rows(session: Session, tracks: pd.DataFrame, cameras: list[str],
     rows["role"] = rows["marker"].map(roles).astype(int)
     rows["cam"] = rows["camera"].map({c: i for i, c in enumerate(cameras)}).astype(int)
     return rows.sort_values(["t_s", "cam", "frame", "role"], kind="stable").reset_index(drop=True)
+
+
+PIVOT_MOVES_PX = 1.0  # a pivot image moving more than this (rms) says the platform moved
+
+
+def pivot_is_observable(session: Session, tracks: pd.DataFrame, cameras: list[str]) -> bool:
+    """True when at least two calibrated cameras track the pivot marker (status ok), so its offset
+    dA (3,) can be a filter state. One camera sees the pivot only as a ray: dA along it trades
+    against the angles (sweep 6: one grey camera, a still rig, RMSE 1-17 deg with the pivot in
+    the state, 0.003-0.009 deg without). Then A stays at rig.suspension_point_m, with a warning
+    that says how much the pivot's image moved."""
+    pivot = session.marker("pivot")
+    if pivot is None:
+        return False
+    seen = tracks[(tracks["marker"] == pivot.name) & (tracks["status"] == "ok") & tracks["camera"].isin(cameras)]
+    n_cameras = seen["camera"].nunique()
+    if n_cameras != 1:
+        return n_cameras >= 2
+    moved = float(np.sqrt(np.sum(np.var(seen[["u_px", "v_px"]].to_numpy(float), axis=0))))
+    warn_once(log, ("pivot one camera", str(session.path), pivot.name),  # a still pivot loses nothing: INFO
+              "reconstruct: only camera '%s' sees the pivot marker '%s', and one camera cannot tell its depth: A is "
+              "held at rig.suspension_point_m (its image moved by %.2f px rms%s)", seen["camera"].iloc[0], pivot.name,
+              moved, ": the platform moved, so give a platform log or a second camera on the pivot"
+              if moved > PIVOT_MOVES_PX else "", level=logging.WARNING if moved > PIVOT_MOVES_PX else logging.INFO)
+    return False
 
 
 def build_timeline(rows: pd.DataFrame, all_times: np.ndarray, frame_interval_s: float) -> Timeline:

@@ -43,6 +43,7 @@ INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")  # jaco
 CORNER_BIAS_PX = 0.02
 BOARD_SIGMA_UNSTATED_PX = 0.05  # a calibration file whose quality report states no extrinsics RMS
 ANGLE_PRIOR_RAD = 0.5  # weak prior in the gain: an unobservable angle gets a large, finite std
+PIVOT_PRIOR_M = 0.3  # and the pivot offset (the filter's prior std of dA)
 FD_STEP_RAD = 1e-6
 FD_STEP_M = 1e-6  # finite-difference step of A along its velocity
 
@@ -162,24 +163,28 @@ def board_corners(session: Session, camera: str) -> np.ndarray | None:
 
 def camera_gains(h: MarkerProjector, x: np.ndarray, A: np.ndarray, cam_roles: list[np.ndarray],
                  sigma_px: np.ndarray) -> list[tuple[int, np.ndarray, np.ndarray]]:
-    """Per camera c with roles: (c, G_c (N, a, m_c), H_c (N, m_c, a)): the least-squares gain of its
-    pixels on the angles and their sensitivity to the angles.
+    """Per camera c with roles: (c, G_c (N, p, m_c), H_c (N, m_c, p)): the least-squares gain of its
+    pixels on the position coordinates and their sensitivity to them; p = the angles (first
+    n_angles rows), then the pivot offset dA (3) where the layout has one, so that a pixel shift
+    the pivot's own pixels explain moves dA, not the angles (sweep 6: a calibration share that
+    left dA out was 4-25x the error).
 
     G_c = (H' W H + L)^-1 H_c' W_c over all cameras' H (see the module docstring): a systematic
-    pixel shift dz_c of camera c moves the angles by G_c dz_c.
+    pixel shift dz_c of camera c moves the coordinates by G_c dz_c.
     """
     lay = h.layout
-    N, a = len(x), lay.n_angles
-    # sigma-point-style batch: the state and a perturbation of each angle, per frame: (N, 1 + a, n)
-    X = np.repeat(x[:, None, :], 1 + a, axis=1)
-    X[:, 1:, lay.angles] += FD_STEP_RAD * np.eye(a)
-    A_rep = np.repeat(A, 1 + a, axis=0)
-    info = np.tile(np.eye(a) / ANGLE_PRIOR_RAD**2, (N, 1, 1))  # H' W H + L, (N, a, a)
+    N, p = len(x), lay.n_pos
+    # sigma-point-style batch: the state and a perturbation of each coordinate, per frame: (N, 1 + p, n)
+    X = np.repeat(x[:, None, :], 1 + p, axis=1)
+    X[:, 1:, lay.block(0)] += FD_STEP_RAD * np.eye(p)  # rad for the angles, m for dA (same 1e-6 step)
+    A_rep = np.repeat(A, 1 + p, axis=0)
+    prior = np.r_[np.full(lay.n_angles, ANGLE_PRIOR_RAD), np.full(p - lay.n_angles, PIVOT_PRIOR_M)]
+    info = np.tile(np.diag(prior**-2.0), (N, 1, 1))  # H' W H + L, (N, p, p)
     weighted = []
     for c, roles in enumerate(cam_roles):
         if len(roles) == 0:
             continue
-        Z = h(X.reshape(-1, lay.n), A_rep, c, roles).reshape(N, 1 + a, -1)
+        Z = h(X.reshape(-1, lay.n), A_rep, c, roles).reshape(N, 1 + p, -1)
         H = np.swapaxes(Z[:, 1:] - Z[:, :1], 1, 2) / FD_STEP_RAD  # (N, m_c, a)
         info += np.einsum("nma,nmb->nab", H, H) / sigma_px[c] ** 2
         weighted.append((c, H))
@@ -204,14 +209,15 @@ def pixel_covariances(h: MarkerProjector, x: np.ndarray, A: np.ndarray, cam_role
     return out
 
 
-def calibration_std(gains: list[tuple[int, np.ndarray, np.ndarray]], pixel_covs: dict[int, np.ndarray]) -> np.ndarray:
+def calibration_std(gains: list[tuple[int, np.ndarray, np.ndarray]], pixel_covs: dict[int, np.ndarray],
+                    n_angles: int) -> np.ndarray:
     """Per-frame std (N, a) rad of the angles from the cameras' calibration errors.
 
     gains: :func:`camera_gains`; pixel_covs: :func:`pixel_covariances` of the same frames.
     Cameras err independently: Cov(q) = sum_c G_c C_c G_c'.
     """
     cov = sum(np.einsum("nam,nml,nbl->nab", G, pixel_covs[c], G) for c, G, _ in gains)
-    return np.sqrt(np.einsum("naa->na", cov))
+    return np.sqrt(np.einsum("naa->na", cov))[:, :n_angles]
 
 
 def angles_per_shift(h: MarkerProjector, x: np.ndarray, A: np.ndarray, direction: np.ndarray,
@@ -219,11 +225,11 @@ def angles_per_shift(h: MarkerProjector, x: np.ndarray, A: np.ndarray, direction
     """dq (N, a) rad per unit of a shift of the suspension point along direction (N, 3) (m per unit):
     every camera's hook and payload pixels move by dz_c = dz_c/dA direction, and dq = sum_c G_c dz_c."""
     step = FD_STEP_M / np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-12)  # units, per frame
-    dq = np.zeros((len(x), h.layout.n_angles))
+    dq = 0.0
     for c, G, _ in gains:
         dz = (h(x, A + direction * step, c, cam_roles[c]) - h(x, A, c, cam_roles[c])) / step  # (N, m_c)
-        dq += np.einsum("nam,nm->na", G, dz)
-    return dq
+        dq = dq + np.einsum("nam,nm->na", G, dz)
+    return dq[:, :h.layout.n_angles]
 
 
 def timing_std(h: MarkerProjector, x: np.ndarray, A: np.ndarray, A_rate: np.ndarray, cam_roles: list[np.ndarray],
@@ -259,5 +265,5 @@ def smoother_averaging(gains: list, sigma_px: np.ndarray, filter_std: np.ndarray
     sqrt(sum_c sigma_c^2 diag(G_c G_c')), for white pixel noise, times sqrt(correlated_frames).
     filter_std (N, a) rad: the smoother's std of the angles (white pixel noise)."""
     single = np.sqrt(sum(sigma_px[c] ** 2 * np.einsum("nam,nam->na", G, G) for c, G, _ in gains))
-    kept = filter_std / np.maximum(single, 1e-15) * np.sqrt(max(correlated_frames, 1.0))
+    kept = filter_std / np.maximum(single[:, :filter_std.shape[1]], 1e-15) * np.sqrt(max(correlated_frames, 1.0))
     return np.clip(kept, 0.0, 1.0)

@@ -263,6 +263,32 @@ def test_pivot_marker_tracks_a_moving_suspension_point(tmp_path):
     assert np.all(rmse <= 0.15), rmse
 
 
+def test_one_camera_does_not_put_the_pivot_offset_in_the_state(tmp_path, caplog):
+    """One camera sees the pivot only as a ray: with dA in the state its depth traded against the
+    angles (sweep 6: 1-17 deg). A stays at the suspension point, with a word on how far its image moved."""
+    session = make_session(tmp_path / "s", pivot=True, cameras=("cam0",))
+    cals = {"cam0": look_at_camera("cam0", OBLIQUE)}
+    tracks, truth, _ = synth_tracks(session, cals, SynthConfig(duration_s=6.0, sigma_px=0.1, outlier_rate=0.0, seed=5))
+    with caplog.at_level("INFO"):
+        rec = reconstruct_exact(session, tracks, cals)
+    assert not rec.layout.pivot
+    assert "only camera 'cam0' sees the pivot marker 'tip'" in caplog.text and "moved by 0.1" in caplog.text
+    assert np.all(np.sqrt(np.mean(angle_errors(rec.angles, truth) ** 2, axis=0)) <= 0.3)
+
+
+def test_the_pivot_takes_up_the_calibration_error_it_explains(tmp_path):
+    """With the pivot offset in the state, a world-pose error is partly absorbed by dA: the
+    calibration share must propagate through it (sweep 6: without, std 4-25x the error)."""
+    session = make_session(tmp_path / "s", pivot=True)
+    cals = {name: with_stated_uncertainty(cal) for name, cal in two_cameras().items()}
+    tracks, _, _ = synth_tracks(session, cals, SynthConfig(duration_s=4.0, sigma_px=0.05, outlier_rate=0.0,
+                                                           drop_rate=0.0, seed=29))
+    calib = [c for c in COLUMNS if c.endswith("_std_calib_deg")]
+    with_pivot = reconstruct(session, tracks, cals).angles[calib].median().to_numpy()
+    without = reconstruct(make_session(tmp_path / "n"), tracks, cals).angles[calib].median().to_numpy()
+    assert np.all(with_pivot < 0.8 * without), (with_pivot, without)
+
+
 def test_rejected_rows_and_unknown_cameras_are_ignored(tmp_path):
     session = make_session(tmp_path / "s", double=False)
     cals = two_cameras()
