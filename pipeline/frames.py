@@ -129,7 +129,9 @@ def _frame_index(camera: Camera, frame_interval_s: float) -> pd.DataFrame:
     if kind == "png":
         counters = np.fromiter(png_frame_files(camera.source).keys(), dtype=np.int64)
         if len(counters) == 0:
-            raise DataError(f"camera '{camera.name}': {camera.source}: no frame_NNNNNN.png files")
+            others = sorted({f.suffix.lower() for f in camera.source.iterdir() if f.name.startswith("frame_")} - {".png"})
+            found = f" (found frame_* files with {', '.join(others)}: the contract's frame folders hold PNG)" if others else ""
+            raise DataError(f"camera '{camera.name}': {camera.source}: no frame_NNNNNN.png files{found}")
         times = counters * frame_interval_s
         if ts is not None:
             t_map = pd.Series(ts["t_s"].to_numpy(), index=ts["frame"].to_numpy())

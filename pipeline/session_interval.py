@@ -20,8 +20,10 @@ DISAGREE = 0.2  # a stated interval this far (relative) from the timestamps' per
 
 
 def timestamps_period(path: Path) -> float | None:
-    """Median period (s) per frame counter of a timestamps.csv, or None when it cannot tell (the frames
-    stage reports a broken file)."""
+    """Period (s) per frame counter of a timestamps.csv: the slope of t_s over the counter, fitted to the
+    stamps within half a period of the median period's line (a dropped frame or a wild stamp does not
+    move it, and stamps rounded to a few digits do not bias it: their median step made the grid creep
+    by 50 us over 150 frames, sweep 6); None when it cannot tell (the frames stage reports a broken file)."""
     try:
         ts = pd.read_csv(path, skipinitialspace=True)
         ts.columns = [str(c).strip() for c in ts.columns]
@@ -31,7 +33,14 @@ def timestamps_period(path: Path) -> float | None:
     step = np.diff(frame)
     ok = (step > 0) & np.isfinite(step) & np.isfinite(np.diff(t))
     period = np.diff(t)[ok] / step[ok]
-    return float(np.median(period)) if period.size and np.median(period) > 0 else None
+    if not period.size or np.median(period) <= 0:
+        return None
+    rough = float(np.median(period))
+    good = np.isfinite(frame) & np.isfinite(t)
+    frame, t = frame[good], t[good]
+    offset = t - rough * frame
+    near = np.abs(offset - np.median(offset)) < 0.5 * rough
+    return float(np.polyfit(frame[near], t[near], 1)[0]) if np.unique(frame[near]).size >= 2 else rough
 
 
 def frame_interval(stated: float | None, default: float, timestamps: list[Path | None], toml_path: Path) -> float:

@@ -136,6 +136,9 @@ def test_unusable_sources_are_data_errors(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(DataError, match="no frame_NNNNNN.png"):
         open_frames(Camera(name="c", source=tmp_path / "empty", timestamps=None), 0.1)
+    (tmp_path / "empty" / "frame_000000.jpg").write_bytes(b"")  # another tool's JPEG folder: say what was found
+    with pytest.raises(DataError, match=r"no frame_NNNNNN.png files \(found frame_\* files with .jpg"):
+        open_frames(Camera(name="c", source=tmp_path / "empty", timestamps=None), 0.1)
     cam = _png_camera(tmp_path / "cam0", _frames(1), [0])
     bad = tmp_path / "bad.csv"
     bad.write_text("frame,time\n0,0\n")

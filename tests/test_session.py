@@ -159,3 +159,16 @@ def test_frame_interval_from_the_timestamps_when_not_stated(write_session, caplo
     with caplog.at_level(logging.WARNING):
         assert load_session(folder).frame_interval_s == 0.03
     assert "timestamps show a period of 0.00833" in caplog.text
+
+
+def test_frame_interval_from_rounded_timestamps_with_a_drop_and_a_wild_stamp(tmp_path):
+    """Stamps rounded to the microsecond (their median step is 0.033333 s: the grid crept 50 us over
+    150 frames, sweep 6), a dropped frame and one wild stamp: the slope is the true period."""
+    from pipeline.session_interval import timestamps_period
+
+    frames = np.delete(np.arange(150), 40)
+    t = np.round(frames / 30.0, 6)
+    t[90] += 0.5
+    path = tmp_path / "timestamps.csv"
+    path.write_text("frame,t_s\n" + "".join(f"{k},{float(v)!r}\n" for k, v in zip(frames, t)))
+    assert timestamps_period(path) == pytest.approx(1 / 30, abs=1e-8)
