@@ -46,8 +46,12 @@ def estimate_error_budget(session: Session, results_dir: Path, *, twin_duration_
     res = load_results(Path(results_dir), session)
     twin, window = build_twin(session, res, twin_duration_s)
     plog = read_platform_log(session.platform.log) if session.platform.log and session.platform.log.exists() else None
-    run = lambda s, tracks, cals=None: _rms_errors(  # noqa: E731
-        twin, window, reconstruct(s, tracks, cals or twin.calibrations, plog, res.alignment).angles)
+    def run(s, tracks, cals=None):
+        try:
+            return _rms_errors(twin, window, reconstruct(s, tracks, cals or twin.calibrations, plog, res.alignment).angles)
+        except StageError as exc:  # its message names the twin's own inputs, not the session's (sweep 6)
+            raise StageError(f"error budget: the closed-loop twin (the fitted motion re-rendered through the session's "
+                             f"cameras) could not be reconstructed: {exc}; check the fit (fit.json)") from None
     rng = np.random.default_rng(seed)
     sigma = session_pixel_noise(session, res.tracks, twin.calibrations)
     with tempfile.TemporaryDirectory(prefix="twin_", dir=work_dir) as tmp:

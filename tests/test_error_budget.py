@@ -95,6 +95,20 @@ def test_budget_predicts_the_actual_error_within_1_5x(synthetic_run):
     json.dumps(budget)  # JSON-serialisable as is
 
 
+def test_a_twin_that_cannot_be_reconstructed_says_it_is_the_twin(synthetic_run, monkeypatch):
+    """The twin's reconstruction error named tracks.csv, the session's file, which was fine (sweep 6)."""
+    import pipeline.error_budget as budget_module
+    from pipeline.errors import StageError
+
+    def fails(*args, **kwargs):
+        raise StageError("tracks.csv: no usable hook measurement (status ok) in any calibrated camera")
+
+    session, _, results, _ = synthetic_run
+    monkeypatch.setattr(budget_module, "reconstruct", fails)
+    with pytest.raises(StageError, match=r"closed-loop twin .* could not be reconstructed: tracks.csv: no usable hook"):
+        estimate_error_budget(session, results, twin_duration_s=2.0, calibration_draws=1, seed=5)
+
+
 def test_exact_tracks_toggle_each_effect(synthetic_run):
     _, twin, _, _ = synthetic_run
     base = exact_tracks(twin)
