@@ -138,3 +138,13 @@ def test_platform_motion_reads_only_the_logs_stretch_around_the_record(tmp_path)
     assert motion.breaks[0] >= 3600.0 - LOG_MARGIN_S - 0.02 and motion.breaks[-1] <= 3604.0 + LOG_MARGIN_S + 0.02
     by_hand = log_motion(read_platform_log(session.platform.log).cropped(3590.0, 3614.0), 3600.0, 0.0)
     np.testing.assert_allclose(motion.pose(t_cam)[0], by_hand.pose(t_cam)[0], atol=1e-6)
+
+
+def test_calibration_quality_items_read_as_one_short_cell_each():
+    """Per-image errors summarised, a covariance matrix named by its shape (the report showed 81 numbers)."""
+    from pipeline.report.sections import _quality_value
+
+    assert _quality_value([[0.1, 0.2], [0.2, 0.3]]) == "2 × 2 matrix (in the calibration JSON)"
+    per_image = {f"board_{i:02d}.jpg": 0.03 + 0.001 * i for i in range(14)}
+    assert _quality_value(per_image) == "14 values, median 0.0365, max 0.043 (board_13.jpg)"
+    assert _quality_value(["a", "b"]) == "a; b" and _quality_value([]) == "none"

@@ -104,6 +104,9 @@ def _quality_value(v) -> str:
             worst = max(nums, key=nums.get)
             return f"{len(nums)} values, median {fmt(float(np.median(list(nums.values()))))}, max {fmt(nums[worst])} ({worst})"
         return ", ".join(f"{k} {fmt(x)}" for k, x in v.items())
+    if isinstance(v, (list, tuple)) and v and all(isinstance(r, (list, tuple)) for r in v):
+        # a matrix (the intrinsics' 9 x 9 covariance): its shape, not 81 numbers; the std row above has its diagonal
+        return f"{len(v)} × {len(v[0])} matrix (in the calibration JSON)"
     if isinstance(v, (list, tuple)):
         return "; ".join(map(str, v)) if v else "none"
     return fmt(v) if isinstance(v, numbers.Real) else str(v)
@@ -194,7 +197,8 @@ def fit_section(session: Session, res: Results):
     if lags:
         body += table(["angle", "measurement lag (ms)", "std (1σ)", "prior std (inter-frame video)"], lags)
     body += ('<p class="note">fit % = 100 · (1 − ‖y − ŷ‖ / ‖y − mean y‖), ŷ the simulation plus the measurement '
-             f'offset (the calibration\'s constant error per angle). Std: {res.fit.get("std_method", "–")}.'
+             f'offset (the calibration\'s constant error per angle){" and lag" if lags else ""}. '
+             f'Std: {res.fit.get("std_method", "–")}.'
              f'{_minima_note(res.fit)}</p>')
     return "fit", "Fitted parameters and metrics", body + _codec_caution(session)
 
