@@ -22,7 +22,7 @@ from pipeline.model.geometry import rig_points
 from pipeline.platform_log import PlatformLog
 from pipeline.reconstruct_inputs import (PlatformPose, Timeline, build_timeline, clock_std, measurement_rows,
                                          pivot_is_observable, pixel_noise_guess, usable_alignment)
-from pipeline.reconstruct_bias import (SLOW_ERROR_PRIOR_PX, predicted_pixels, slow_error_sigma, slow_error_std,
+from pipeline.reconstruct_bias import (SLOW_ERROR_PRIOR_PX, predicted_pixels, slow_error_sigmas, slow_error_std,
                                       slow_residuals, stacked)
 from pipeline.reconstruct_std import (board_corners, camera_gains, parameter_cov, pixel_covariances,
                                       unstated_uncertainty)
@@ -169,12 +169,13 @@ def _systematic_std(h: MarkerProjector, x, A, cam_roles: list[np.ndarray], sigma
     gains = camera_gains(h, x, A, cam_roles, sigma_px)
     pixel_covs = pixel_covariances(h, x, A, cam_roles, covs) if covs is not None else None
     H, G, C = stacked(gains, pixel_covs)
-    measured = slow_error_sigma(*slow, H, G, C)
-    sigma_b = SLOW_ERROR_PRIOR_PX if measured is None else measured
+    groups = np.concatenate([np.repeat(roles == 2, 2) for roles in cam_roles if len(roles)]).astype(int)  # pivot: 1
+    measured = slow_error_sigmas(*slow, H, G, C, groups)
+    sigma_b = np.full(groups.max() + 1, SLOW_ERROR_PRIOR_PX) if measured is None else measured
     exact = C is None or not C.any()  # else the disagreement holds the calibrations' errors too (reconstruct_bias)
-    added = sigma_b if exact else min(sigma_b, SLOW_ERROR_PRIOR_PX)
+    added = sigma_b if exact else np.minimum(sigma_b, SLOW_ERROR_PRIOR_PX)
     n_angles = h.layout.n_angles
-    std_slow = slow_error_std(G, added)[:, :n_angles]
+    std_slow = slow_error_std(G, added[groups])[:, :n_angles]
     std_calib = calibration_std_of(gains, pixel_covs, n_angles) if covs is not None else np.zeros_like(std_slow)
     std_timing, std_log = np.zeros_like(std_slow), np.zeros_like(std_slow)
     if pose:
@@ -185,11 +186,12 @@ def _systematic_std(h: MarkerProjector, x, A, cam_roles: list[np.ndarray], sigma
     rms = {name: np.round(np.degrees(np.sqrt(np.mean(s**2, 0))), 4)
            for name, s in (("calibration", std_calib), ("clock alignment", std_timing), ("slow tracking", std_slow),
                            ("log noise", std_log))}
-    log.info("reconstruct: std (rms, deg) of the %s; slow tracking errors %.3f px (%s; %s)",
-             "; ".join(f"{k} {v}" for k, v in rms.items()), sigma_b,
+    pivot = f", the pivot's {sigma_b[1]:.3f} px" if len(sigma_b) > 1 else ""
+    log.info("reconstruct: std (rms, deg) of the %s; slow tracking errors %.3f px%s (%s; %s)",
+             "; ".join(f"{k} {v}" for k, v in rms.items()), sigma_b[0], pivot,
              "assumed: one camera cannot disagree" if measured is None else "the cameras' disagreement",
-             "added: exact calibrations" if exact else f"{added:.3f} px added: the rest is the calibrations' own")
-    return (std_calib, std_timing, std_slow, std_log), added
+             "added: exact calibrations" if exact else f"{added[0]:.3f} px added: the rest is the calibrations' own")
+    return (std_calib, std_timing, std_slow, std_log), float(added[0])
 
 
 LAG_PASSES = 3  # filter passes at most to measure and take out the picture lags

@@ -30,6 +30,7 @@ slow errors had where they could be measured; the rest is the calibrations' own 
 from __future__ import annotations
 
 import numpy as np
+from scipy.optimize import nnls
 
 from pipeline.ukf_model import MarkerProjector
 
@@ -88,23 +89,37 @@ def slow_residuals(h: MarkerProjector, xs: np.ndarray, A_nom: np.ndarray, timeli
 
 def slow_error_sigma(rbar: np.ndarray, white: np.ndarray, H: np.ndarray, G: np.ndarray,
                      C: np.ndarray | None) -> float | None:
-    """sigma_b (px) pooled over the frames where every track has a window mean; None where the
-    cameras cannot disagree (one camera) or no frame has every track.
+    """sigma_b (px) pooled over every track and the frames where every track has a window mean; None
+    where the cameras cannot disagree (one camera) or no frame has every track.
 
-    rbar, white (N, m) from :func:`slow_residuals`; H (N, m, a), G (N, a, m) stacked over the
+    rbar, white (N, m) from :func:`slow_residuals`; H (N, m, p), G (N, p, m) stacked over the
     cameras in the same track order; C (N, m, m) the calibration's pixel covariance or None.
     """
+    sigmas = slow_error_sigmas(rbar, white, H, G, C, np.zeros(rbar.shape[1], int))
+    return None if sigmas is None else float(sigmas[0])
+
+
+def slow_error_sigmas(rbar: np.ndarray, white: np.ndarray, H: np.ndarray, G: np.ndarray, C: np.ndarray | None,
+                      groups: np.ndarray) -> np.ndarray | None:
+    """sigma_b (n_groups,) px per group of track columns (groups (m,) ints from 0): each group's
+    slow errors their own size. The pivot's small sphere errs slower than the hook and payload
+    (sweep 6: 0.02-0.05 px), and pooled with them it tripled their share (theta2's std 2.5x its
+    error). Per column j, summed over the frames: E rbar_j^2 - w_j - (P C P')_jj = sum_g sigma_g^2
+    sum_{k in g} P_jk^2, solved for sigma_g^2 >= 0 (one group: the pooled ratio of the sums)."""
     frames = np.isfinite(rbar).all(axis=1)
     if not frames.any():
         return None
     P = np.eye(H.shape[1])[None] - np.einsum("nma,nak->nmk", H[frames], G[frames])
-    dof = np.einsum("nij,nij->n", P, P)
-    if dof.mean() < MIN_DOF_PER_FRAME:
+    if np.einsum("nij,nij->n", P, P).mean() < MIN_DOF_PER_FRAME:
         return None
-    excess = np.sum(rbar[frames] ** 2, axis=1) - np.sum(white[frames], axis=1)
+    excess = np.sum(rbar[frames] ** 2 - white[frames], axis=0)  # (m,)
     if C is not None:
-        excess -= np.einsum("nij,njk,nik->n", P, C[frames], P)
-    return float(np.sqrt(max(excess.sum(), 0.0) / dof.sum()))
+        excess -= np.einsum("nij,njk,nik->i", P, C[frames], P)
+    n_groups = int(groups.max()) + 1
+    a = np.stack([np.einsum("njk,njk->j", P[:, :, groups == g], P[:, :, groups == g]) for g in range(n_groups)], axis=1)
+    if n_groups == 1:
+        return np.array([np.sqrt(max(excess.sum(), 0.0) / a.sum())])
+    return np.sqrt(nnls(a, excess)[0])
 
 
 def stacked(gains: list[tuple[int, np.ndarray, np.ndarray]], pixel_covs: dict[int, np.ndarray] | None):
@@ -122,6 +137,8 @@ def stacked(gains: list[tuple[int, np.ndarray, np.ndarray]], pixel_covs: dict[in
     return H, G, C
 
 
-def slow_error_std(G: np.ndarray, sigma_b: float) -> np.ndarray:
-    """Per-frame std (N, a) rad of the angles from independent slow pixel errors of sigma_b px: sqrt(diag(G G')) sigma_b."""
-    return sigma_b * np.sqrt(np.einsum("nam,nam->na", G, G))
+def slow_error_std(G: np.ndarray, sigma_b: float | np.ndarray) -> np.ndarray:
+    """Per-frame std (N, p) rad from independent slow pixel errors of sigma_b px, one size or one per
+    column (m,): sqrt(diag(G diag(sigma_b^2) G'))."""
+    var = np.broadcast_to(np.square(sigma_b), (G.shape[2],))
+    return np.sqrt(np.einsum("nam,m->na", G**2, var))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.reconstruct_bias import slow_error_sigma, slow_error_std, stacked
+from pipeline.reconstruct_bias import slow_error_sigma, slow_error_sigmas, slow_error_std, stacked
 
 
 def _geometry(rng, n: int, m: int, a: int):
@@ -25,6 +25,21 @@ def test_sigma_recovered_from_the_disagreement_alone():
     H, G = _geometry(rng, 4000, 8, 4)  # two cameras, hook and payload, u and v; four angles
     rbar = _residuals(H, G, rng.normal(0.0, 0.03, (4000, 8)))
     assert slow_error_sigma(rbar, np.zeros_like(rbar), H, G, None) == pytest.approx(0.03, rel=0.05)
+
+
+def test_a_pivots_larger_slow_errors_get_their_own_sigma():
+    """Hook and payload err by 0.01 px, the pivot (its own columns) by 0.03 px: pooled, the pivot's
+    errors were charged to the hook and payload too (sweep 6)."""
+    rng = np.random.default_rng(2)
+    H, G = _geometry(rng, 4000, 12, 7)  # two cameras, hook, payload and pivot, u and v; four angles and dA
+    groups = np.tile([0, 0, 0, 0, 1, 1], 2)
+    rbar = _residuals(H, G, rng.normal(0.0, 1.0, (4000, 12)) * np.where(groups == 1, 0.03, 0.01))
+    sigmas = slow_error_sigmas(rbar, np.zeros_like(rbar), H, G, None, groups)
+    np.testing.assert_allclose(sigmas, [0.01, 0.03], rtol=0.1)
+    assert 0.015 < slow_error_sigma(rbar, np.zeros_like(rbar), H, G, None) < 0.03  # one pooled size: neither
+    np.testing.assert_allclose(slow_error_std(G, sigmas[groups]),
+                               np.sqrt((G[:, :, groups == 0] ** 2).sum(axis=2) * 1e-4 + (G[:, :, groups == 1] ** 2).sum(axis=2) * 9e-4),
+                               rtol=0.2)
 
 
 def test_white_share_and_calibration_disagreement_are_taken_out():
