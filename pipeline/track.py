@@ -133,6 +133,7 @@ class CameraTracker:
             for names in self.groups.values():
                 results.update(self._process_group(frame, names))
         self._check_cables(results)
+        self._check_overlaps(results)
         self._update(frame.t_s, results)
         return [(frame.counter, frame.t_s, self.camera, name, *results[name], frame.picture) for name in self.priors]
 
@@ -205,6 +206,17 @@ class CameraTracker:
         for name in cable_violations(ok, self.limits):
             u, v, q, _ = results[name]
             results[name] = (u, v, q, "rejected")
+
+    def _check_overlaps(self, results: dict[str, tuple]) -> None:
+        """Markers whose image discs overlap are both rejected: the front one hides part of the other,
+        and a colour blob cut by another marker's disc has a biased centroid (sweep 6: a deck marker
+        in front of the payload put psi2 0.34 deg off, ten times its std, at full weight)."""
+        ok = [(n, np.array(r[:2])) for n, r in results.items() if r[3] == "ok"]
+        for i, (a, at) in enumerate(ok):
+            for b, bt in ok[i + 1:]:
+                if np.linalg.norm(at - bt) < self.priors[a].radius_px + self.priors[b].radius_px:
+                    for name in (a, b):
+                        results[name] = (*results[name][:3], "rejected")
 
     def _update(self, t_s: float, results: dict[str, tuple]) -> None:
         for name, (u, v, _, status) in results.items():

@@ -81,6 +81,19 @@ def test_hidden_marker_missing_then_reacquired(tmp_path):
     assert np.linalg.norm(_uv(tracks, "hook")[20:] - cal.project(M[20:]), axis=1).max() < 0.3
 
 
+def test_overlapping_markers_are_rejected(tmp_path):
+    """The payload swung in front of the hook for six frames: both centroids are biased there."""
+    cal = ss.side_camera()
+    M, K = ss.truth_points(T)
+    K[10:16] = M[10:16] + np.array([0.0, -0.05, -0.04])  # towards the camera and beside the hook: discs overlap
+    frames = [ss.render(cal, [(m, 0.06, (40, 40, 200)), (k, 0.05, (200, 60, 40))], cables=[(ss.A_W, m)],
+                        rng=np.random.default_rng(n)) for n, (m, k) in enumerate(zip(M, K))]
+    tracks = _track(ss.write_session(tmp_path, frames, payload_bgr=(200, 60, 40)))
+    for name in ("hook", "payload"):  # frame 10: the payload jumped beyond its search reach (missing)
+        status = tracks[tracks.marker == name].reset_index(drop=True).status
+        assert (status[11:16] == "rejected").all() and (status[:10] == "ok").all() and (status[16:] == "ok").all(), name
+
+
 def test_bright_markers_on_sixteen_bit_grey_with_gaps_and_a_bad_frame(tmp_path):
     """Grey 16-bit PNGs, timestamps with a dropped frame, one corrupt file."""
     cal = ss.side_camera()
