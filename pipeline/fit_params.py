@@ -105,6 +105,9 @@ def apply_values(params: ModelParams, table: list[Parameter], values: dict[str, 
     return model, q0, qd0, v["fit.time_offset_s"]
 
 
+_START_WORDS = {"initial_deg": "initial angles", "initial_rate_deg_s": "initial rates"}
+
+
 def fixed_start(session, table: list[Parameter], window_start_s: float, record_start_s: float) -> list[Parameter]:
     """The table with a fixed initial state taken from [simulation] where that is the window's start.
 
@@ -118,6 +121,12 @@ def fixed_start(session, table: list[Parameter], window_start_s: float, record_s
     """
     stated = session.simulation.stated  # a key left out means 0, no statement about this record
     fixed = [p for p in table if not p.free and p.name.startswith(tuple(f"simulation.{k}." for k in stated))]
+    guessed = [p for p in table if not p.free and p.name.startswith("simulation.initial_") and p not in fixed]
+    if guessed:  # sweep 7: rates 1-2.6 deg/s off this way put psi1's damping at z -5.9
+        log.warning("fit: %s neither free nor stated in [simulation]: fixed at the data's estimate over the first 0.5 s "
+                    "(%s), whose error the parameters' std leaves out; free 'initial_state' in [fit] free, or state them",
+                    " and ".join(sorted({_START_WORDS[p.name.split(".")[1]] for p in guessed})) + " are",
+                    ", ".join(f"{p.name.split('.', 1)[1]} {p.value:+.2f}" for p in guessed))
     if not fixed:
         return table
     if window_start_s - record_start_s > 0.5 * session.frame_interval_s:
@@ -128,6 +137,6 @@ def fixed_start(session, table: list[Parameter], window_start_s: float, record_s
     sim = session.simulation
     given = {**{f"simulation.initial_deg.{a}": float(v) for a, v in zip(ANGLES, sim.initial_deg)},
              **{f"simulation.initial_rate_deg_s.{a}": float(v) for a, v in zip(ANGLES, sim.initial_rate_deg_s)}}
-    log.info("fit: the fixed initial %s [simulation]'s (the window starts at the record's start)",
-             " and ".join({"initial_deg": "angles are", "initial_rate_deg_s": "rates are"}[k] for k in stated))
+    log.info("fit: the fixed %s are [simulation]'s (the window starts at the record's start)",
+             " and ".join(_START_WORDS[k] for k in stated))
     return [replace(p, value=given[p.name]) if p in fixed else p for p in table]

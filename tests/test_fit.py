@@ -239,3 +239,16 @@ def test_fit_estimates_an_inter_frame_codecs_angle_lag(tmp_path, monkeypatch):
     assert plain["measurement_lags"] == {}
     off = plain["parameters"]["rig.damping.theta2_n_m_s"]
     assert off["value"] - 0.5 > max(0.25 * 0.5, 4 * off["std"])
+
+
+def test_an_initial_state_neither_free_nor_stated_is_named_in_a_warning(tmp_path, caplog):
+    """Sweep 7: free = ["damping"] with no [simulation] initial_rate_deg_s: the rates were the data's
+    cubic, 1-2.6 deg/s off, and nothing said so; the angles given, only the rates are named."""
+    truth_s, guess_s = _sessions(tmp_path, '["damping"]')
+    t = np.arange(0.0, 4.0, synth.FRAME_S)
+    aligned = synth.measured_angles(params_from_session(truth_s), sinusoidal_motion(truth_s.simulation.excitation),
+                                    [10] * 4, [0] * 4, t)
+    with caplog.at_level(logging.WARNING):
+        fit_session(guess_s, aligned, None, None)
+    assert "fit: initial angles and initial rates are neither free nor stated in [simulation]" in caplog.text
+    assert "initial_rate_deg_s.psi2" in caplog.text
