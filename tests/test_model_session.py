@@ -77,6 +77,9 @@ def test_metrics_on_a_known_decay():
     # |angle| <= 1 deg from the last peak above 1 deg: 10 exp(-t/10) = 1 -> t = 23.0 (to a half period)
     assert 22.0 < settling_time_s(t, angle, band_deg=1.0) < 23.1
     assert np.isnan(settling_time_s(t, 10 * np.cos(t)))
+    # a 10 s record: the first and the last half (the windows of 10 s would both be the whole record: 0 %)
+    short = t[t <= 10.0]
+    assert swing_reduction_percent(short, angle[: short.size]) == pytest.approx(100 * (1 - np.exp(-0.5)), abs=1.0)
     with pytest.raises(InputError):
         settling_time_s(t[:5], angle)
     # an all-NaN series (a failed simulation in the report): NaN, not an IndexError

@@ -22,21 +22,31 @@ def _check(t, angle_deg):
     return t[ok], a[ok]
 
 
+def amplitude_window_s(t, window_s: float = DEFAULT_WINDOW_S) -> float:
+    """The amplitudes' window: window_s, or half the record where that is shorter, so that the first
+    and the last window never share samples (sweep 7: on a 10 s record both were the whole record,
+    and every swing reduction read 0 %)."""
+    t = np.asarray(t, float)
+    return min(window_s, 0.5 * float(t[-1] - t[0])) if t.size else window_s
+
+
 def initial_amplitude_deg(t, angle_deg, window_s: float = DEFAULT_WINDOW_S) -> float:
-    """max |angle| over the first window_s seconds (t (N,), angle (N,) deg); NaN without a finite sample."""
+    """max |angle| over the first amplitude_window_s seconds (t (N,), angle (N,) deg); NaN without a finite sample."""
     t, a = _check(t, angle_deg)
-    return float(np.max(np.abs(a[t <= t[0] + window_s]))) if a.size else float("nan")
+    w = amplitude_window_s(t, window_s)
+    return float(np.max(np.abs(a[t <= t[0] + w]))) if a.size else float("nan")
 
 
 def late_amplitude_deg(t, angle_deg, window_s: float = DEFAULT_WINDOW_S) -> float:
-    """max |angle| over the last window_s seconds; NaN without a finite sample."""
+    """max |angle| over the last amplitude_window_s seconds; NaN without a finite sample."""
     t, a = _check(t, angle_deg)
-    return float(np.max(np.abs(a[t >= t[-1] - window_s]))) if a.size else float("nan")
+    w = amplitude_window_s(t, window_s)
+    return float(np.max(np.abs(a[t >= t[-1] - w]))) if a.size else float("nan")
 
 
 def swing_reduction_percent(t, angle_deg, window_s: float = DEFAULT_WINDOW_S) -> float:
     """100 (1 - late amplitude / initial amplitude), amplitudes = max |angle| over the first
-    and the last window_s seconds. NaN when the initial amplitude is zero."""
+    and the last amplitude_window_s seconds. NaN when the initial amplitude is zero."""
     a0 = initial_amplitude_deg(t, angle_deg, window_s)
     return float("nan") if a0 == 0.0 else 100.0 * (1.0 - late_amplitude_deg(t, angle_deg, window_s) / a0)
 

@@ -261,7 +261,7 @@ def swing_section(session: Session, res: Results):
     body = table(["angle", "reduction measured (%)", "reduction simulated (%)", "settling measured (s)",
                   "settling simulated (s)"], rows)
     body += ('<p class="note">As in the fit (docs/model.md): amplitude = max |angle| over the first and the last '
-             f'{DEFAULT_WINDOW_S:g} s; settling = time after which |angle| stays within '
+             f'{DEFAULT_WINDOW_S:g} s (half the record when shorter than {2 * DEFAULT_WINDOW_S:g} s); settling = time after which |angle| stays within '
              f'{100 * DEFAULT_BAND_FRACTION:g} % of the initial amplitude; – = not settled within the record.</p>')
     return "swing", title, body
 
