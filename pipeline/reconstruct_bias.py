@@ -87,22 +87,13 @@ def slow_residuals(h: MarkerProjector, xs: np.ndarray, A_nom: np.ndarray, timeli
     return rbar, white
 
 
-def slow_error_sigma(rbar: np.ndarray, white: np.ndarray, H: np.ndarray, G: np.ndarray,
-                     C: np.ndarray | None) -> float | None:
-    """sigma_b (px) pooled over every track and the frames where every track has a window mean; None
-    where the cameras cannot disagree (one camera) or no frame has every track.
-
-    rbar, white (N, m) from :func:`slow_residuals`; H (N, m, p), G (N, p, m) stacked over the
-    cameras in the same track order; C (N, m, m) the calibration's pixel covariance or None.
-    """
-    sigmas = slow_error_sigmas(rbar, white, H, G, C, np.zeros(rbar.shape[1], int))
-    return None if sigmas is None else float(sigmas[0])
-
-
 def slow_error_sigmas(rbar: np.ndarray, white: np.ndarray, H: np.ndarray, G: np.ndarray, C: np.ndarray | None,
                       groups: np.ndarray) -> np.ndarray | None:
-    """sigma_b (n_groups,) px per group of track columns (groups (m,) ints from 0): each group's
-    slow errors their own size. The pivot's small sphere errs slower than the hook and payload
+    """sigma_b (n_groups,) px per group of track columns (groups (m,) ints from 0), over the frames
+    where every track has a window mean; None where the cameras cannot disagree (one camera) or
+    no frame has every track. rbar, white (N, m) from :func:`slow_residuals`; H (N, m, p), G (N, p, m)
+    stacked over the cameras in the same track order; C (N, m, m) the calibration's pixel
+    covariance or None. Each group's slow errors their own size. The pivot's small sphere errs slower than the hook and payload
     (sweep 6: 0.02-0.05 px), and pooled with them it tripled their share (theta2's std 2.5x its
     error). Per column j, summed over the frames: E rbar_j^2 - w_j - (P C P')_jj = sum_g sigma_g^2
     sum_{k in g} P_jk^2, solved for sigma_g^2 >= 0 (one group: the pooled ratio of the sums)."""

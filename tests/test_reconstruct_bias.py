@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.reconstruct_bias import slow_error_sigma, slow_error_sigmas, slow_error_std, stacked
+from pipeline.reconstruct_bias import slow_error_sigmas, slow_error_std, stacked
 
 
 def _geometry(rng, n: int, m: int, a: int):
@@ -13,6 +13,12 @@ def _geometry(rng, n: int, m: int, a: int):
     H = rng.normal(size=(n, m, a))
     G = np.linalg.solve(np.einsum("nma,nmb->nab", H, H), np.swapaxes(H, 1, 2))
     return H, G
+
+
+def slow_error_sigma(rbar, white, H, G, C):
+    """One sigma_b pooled over every track (one group), or None."""
+    sigmas = slow_error_sigmas(rbar, white, H, G, C, np.zeros(rbar.shape[1], int))
+    return None if sigmas is None else float(sigmas[0])
 
 
 def _residuals(H, G, shifts):
