@@ -76,7 +76,7 @@ def fit_session(session, aligned: pd.DataFrame, platform_log: PlatformLog | None
     data = window(session, aligned)
     motion, clock, source, smoothing = excitation(session, platform_log, alignment, data)
     if clock is not None:
-        data = covered(data, platform_log, *clock, motion.camera_span())
+        data = covered(data, platform_log, *clock, motion.camera_span(), session.rig)
     aligned_offset, t_ref = None if clock is None else clock[0], float(data.t[0])
     data, motion, clock = from_window_start(data, motion, clock, t_ref)
     params = params_from_session(session)

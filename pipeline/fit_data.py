@@ -19,6 +19,7 @@ from pipeline.model import sinusoidal_motion, still_motion
 from pipeline.model.motion import PlatformMotion
 from pipeline.model.nbkin import KIND_SINE
 from pipeline.platform_log import PlatformLog, check_coverage
+from pipeline.reconstruct_inputs import platform_pose
 from pipeline.session import ANGLES
 
 log = logging.getLogger(__name__)
@@ -79,15 +80,27 @@ def excitation(session, platform_log, alignment, data: FitData):
 
 
 def covered(data: FitData, platform_log: PlatformLog, offset: float, drift: float,
-            motion_span: tuple[float, float]) -> FitData:
-    """The samples the log covers (check_coverage: an error below 90 %) and the excitation spans.
+            motion_span: tuple[float, float], rig) -> FitData:
+    """The samples the log covers (check_coverage: an error below 90 %) and the excitation spans,
+    in the longest stretch free of the log's untrusted gaps (reconstruct_inputs.platform_pose).
 
     motion_span: the camera-clock span of the denoised excitation, whose block means start and
     end up to half a block inside the log: without it a log that starts inside the video left the
-    simulation's first tens of ms on a held pose, with a warning on every fit.
+    simulation's first tens of ms on a held pose, with a warning on every fit. An untrusted gap's
+    fill drives the simulation with a guess that stays in the swing after it (sweep 7: 0.6 s of
+    a 1 deg wrong roll moves A by 4 cm), so the fit does not simulate through one.
     """
     c0, c1 = check_coverage(platform_log, data.t[0], data.t[-1], offset, drift)
     keep = (data.t >= max(c0, motion_span[0])) & (data.t <= min(c1, motion_span[1]))
+    spans = platform_pose(platform_log, (offset, drift), np.asarray(rig.suspension_point_m, float),
+                          rig.main_cable_m).untrusted_spans()
+    if spans:
+        edges = np.array([-np.inf, *np.ravel(spans), np.inf]).reshape(-1, 2)  # the stretches between the gaps
+        counts = [np.sum(keep & (data.t > a) & (data.t < b)) for a, b in edges]
+        a, b = edges[int(np.argmax(counts))]
+        keep &= (data.t > a) & (data.t < b)
+        log.warning("%s: the fit simulates only camera time %.3f to %.3f s, the longest stretch without an "
+                    "untrusted gap in the log", platform_log.label(), data.t[keep][0], data.t[keep][-1])
     return FitData(data.t[keep], data.y[keep], data.w[keep])
 
 

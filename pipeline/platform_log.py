@@ -4,8 +4,9 @@ Columns: t_s, roll_deg, pitch_deg; optional yaw_deg, surge_m, sway_m, heave_m; o
 ignored. Any sample rate, irregular samples. An optional column left empty counts as absent
 (its channel 0). Rows with a garbled or non-finite value are dropped with a warning naming
 the row; a log that is unusable raises a DataError. A gap in the log (a step of more than
-GAP_FACTOR median intervals) is reported and filled (:func:`filled_gaps`); the alignment
-leaves the video's samples inside it out (``PlatformLog.measured``).
+GAP_FACTOR median intervals) is reported and filled (:func:`filled_gaps`), and the fill is tried on
+the measured log beside it (``LogGap.fill_error``, which the reconstruction and the fit judge); the
+alignment leaves the video's samples inside it out (``PlatformLog.measured``).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -32,6 +34,15 @@ GAP_FACTOR = 5.0  # a step of more than this many median sample intervals is a g
 GAP_FIT_S = 0.5  # ... filled by a cubic fitted to the log this long (at least the gap's length) on each side
 
 
+class LogGap(NamedTuple):
+    """A gap in the log (platform clock) and how far a fill of the same kind strays on the measured log
+    beside it: rms error (6,) of each channel in rad / m, inf where no stretch beside it could be tried."""
+
+    start: float
+    end: float
+    fill_error: tuple[float, ...]
+
+
 @dataclass(frozen=True)
 class PlatformLog:
     """Platform pose on the platform's own clock; all arrays (N,), strictly increasing t_s.
@@ -47,7 +58,7 @@ class PlatformLog:
     sway: np.ndarray
     heave: np.ndarray
     path: Path | None = None
-    gaps: tuple[tuple[float, float], ...] = ()  # platform-clock (start, end) of the gaps filled (filled_gaps)
+    gaps: tuple[LogGap, ...] = ()  # the gaps filled (filled_gaps)
 
     @property
     def translation(self) -> np.ndarray:
@@ -58,8 +69,8 @@ class PlatformLog:
         """Bool (N,): platform-clock times inside the log and outside its filled gaps."""
         t = np.asarray(t_platform, dtype=float)
         inside = (t >= self.t_s[0]) & (t <= self.t_s[-1])
-        for start, end in self.gaps:
-            inside &= (t <= start) | (t >= end)
+        for gap in self.gaps:
+            inside &= (t <= gap.start) | (t >= gap.end)
         return inside
 
     def covers(self, t_start: float, t_end: float) -> bool:
@@ -113,7 +124,7 @@ class PlatformLog:
         """The samples with t_start <= t_s <= t_end (platform clock)."""
         keep = (self.t_s >= t_start) & (self.t_s <= t_end)
         return PlatformLog(self.t_s[keep], *(getattr(self, c)[keep] for c in CHANNELS), path=self.path,
-                           gaps=tuple(g for g in self.gaps if g[1] >= t_start and g[0] <= t_end))
+                           gaps=tuple(g for g in self.gaps if g.end >= t_start and g.start <= t_end))
 
     def median_interval_s(self) -> float:
         return float(np.median(np.diff(self.t_s)))
@@ -228,34 +239,73 @@ def filled_gaps(platform_log: PlatformLog) -> PlatformLog:
     A logger that stalls leaves a step of many sample intervals; linear interpolation across
     it bends a ship's motion into a chord (on a sea state 5 log with 0.5 s missing, A(t) was
     then off by millimetres and the alignment 14 ms: z 1.9). Each channel is filled by a cubic
-    least-squares fit to the samples within max(GAP_FIT_S, gap) on both sides, which follows a
-    swell's curvature and averages the logger's noise. The gap is kept in ``gaps``: the
-    alignment uses only measured samples, and a warning names the file and the gaps.
+    least-squares fit to the samples within a reach on both sides, which follows a swell's
+    curvature and averages the logger's noise. The reach is chosen per channel by trying the fill on
+    the measured log beside the gap (:func:`_trial_error`): GAP_FIT_S suits a swell, a fraction of
+    it motion at a pendulum's period, which a cubic over a second does not follow (sweep 7: 0.9-1.3 s
+    periods, a 0.61 s gap filled 0.93 deg off). The gap keeps its trial error for its users to judge
+    (reconstruction: PlatformPose). The alignment uses only measured samples; a warning names the
+    file, the gaps and the largest trial error.
     """
     t = platform_log.t_s
     step = platform_log.median_interval_s()
     starts = np.flatnonzero(np.diff(t) > GAP_FACTOR * step)
     if starts.size == 0:
         return platform_log
-    times, values = [t], {c: [getattr(platform_log, c)] for c in CHANNELS}
+    channels = np.stack([getattr(platform_log, c) for c in CHANNELS], axis=1)  # (N, 6)
+    noise = np.array([sample_noise_std(t, x) for x in channels.T])
+    times, values, gaps = [t], [channels], []
     for i in starts:
         t0, t1 = t[i], t[i + 1]
-        reach = max(GAP_FIT_S, t1 - t0)
-        near = (t >= t0 - reach) & (t <= t1 + reach)
         inside = t0 + step * np.arange(1, int(np.ceil((t1 - t0) / step)))
-        x, x_near = (inside - t0) / (t1 - t0), (t[near] - t0) / (t1 - t0)  # scaled: a well-conditioned fit
-        for c in CHANNELS:
-            values[c].append(np.polyval(np.polyfit(x_near, getattr(platform_log, c)[near], 3), x))
+        reaches = [r for r in (max(GAP_FIT_S * 0.5**k, t1 - t0) for k in range(4)) if _sides_hold(t, t0, t1, r)]
+        reaches = sorted(set(reaches)) or [max(GAP_FIT_S, t1 - t0)]
+        trials = np.array([_trial_error(t, channels, t0, t1, r, noise) for r in reaches])  # (R, 6)
+        best = np.argmin(trials, axis=0)
+        values.append(np.stack([_cubic_fill(t, channels[:, c], t0, t1, reaches[k], inside)
+                                for c, k in enumerate(best)], axis=1))
         times.append(inside)
-    gaps = tuple((float(t[i]), float(t[i + 1])) for i in starts)
-    longest = max(gaps, key=lambda g: g[1] - g[0])
-    warn_once(log, ("log gaps", platform_log.label(), gaps),  # every stage reads the log: said once
+        gaps.append(LogGap(float(t0), float(t1), tuple(float(trials[k, c]) for c, k in enumerate(best))))
+    longest = max(gaps, key=lambda g: g.end - g.start)
+    worst = max(max(g.fill_error[:3]) for g in gaps)
+    warn_once(log, ("log gaps", platform_log.label(), tuple(gaps)),  # every stage reads the log: said once
               "%s: %d gap(s) in the log, %.3f s in all (longest %.3f s from t_s %.3f): filled by a cubic through "
-              "the log on either side; the alignment leaves them out", platform_log.label(), len(gaps),
-              sum(b - a for a, b in gaps), longest[1] - longest[0], longest[0])
+              "the log on either side (tried on the measured log beside them, it strays %.3g deg rms at most); "
+              "the alignment leaves them out", platform_log.label(), len(gaps),
+              sum(g.end - g.start for g in gaps), longest.end - longest.start, longest.start, np.degrees(worst))
     order = np.argsort(np.concatenate(times), kind="stable")
-    column = lambda parts: np.concatenate(parts)[order]  # noqa: E731
-    return PlatformLog(column(times), *(column(values[c]) for c in CHANNELS), path=platform_log.path, gaps=gaps)
+    filled = np.concatenate(values)[order]
+    return PlatformLog(np.concatenate(times)[order], *filled.T, path=platform_log.path, gaps=tuple(gaps))
+
+
+def _sides_hold(t: np.ndarray, t0: float, t1: float, reach: float, min_samples: int = 4) -> bool:
+    """Whether the windows of length reach before t0 and after t1 hold min_samples samples each."""
+    return bool(((t >= t0 - reach) & (t <= t0)).sum() >= min_samples
+                and ((t >= t1) & (t <= t1 + reach)).sum() >= min_samples)
+
+
+def _cubic_fill(t: np.ndarray, x: np.ndarray, t0: float, t1: float, reach: float, at: np.ndarray) -> np.ndarray:
+    """Samples x (N,) at times ``at`` (M,) inside the gap (t0, t1): a cubic least-squares fit to the
+    samples within reach before t0 and after t1 -> (M,)."""
+    near = ((t >= t0 - reach) & (t <= t0)) | ((t >= t1) & (t <= t1 + reach))
+    scaled = lambda s: (s - t0) / (t1 - t0)  # noqa: E731 - a well-conditioned fit
+    return np.polyval(np.polyfit(scaled(t[near]), x[near], 3), scaled(at))
+
+
+def _trial_error(t: np.ndarray, channels: np.ndarray, t0: float, t1: float, reach: float,
+                 noise: np.ndarray) -> np.ndarray:
+    """Rms error (C,) of a fill of gap (t0, t1) with this reach, tried on measured stretches of the gap's
+    length just beyond the fit windows on either side (the worse of the two) with the samples' own
+    noise (C,) taken out; inf where neither stretch has enough log around it."""
+    length = t1 - t0
+    errors = []
+    for a in (t0 - reach - length, t1 + reach):  # the trial's fit windows end at the real gap, not in it
+        held = (t > a) & (t < a + length)
+        if held.sum() < 3 or not _sides_hold(t[~held], a, a + length, reach):
+            continue
+        miss = [_cubic_fill(t[~held], x[~held], a, a + length, reach, t[held]) - x[held] for x in channels.T]
+        errors.append(np.sqrt(np.maximum(np.mean(np.square(miss), axis=1) - noise**2, 0.0)))
+    return np.max(errors, axis=0) if errors else np.full(channels.shape[1], np.inf)
 
 
 def platform_time(t_camera, offset_s: float, drift_ppm: float):

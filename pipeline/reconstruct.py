@@ -20,7 +20,7 @@ from pipeline.errors import StageError
 from pipeline.log_once import warn_once
 from pipeline.model.geometry import rig_points
 from pipeline.platform_log import PlatformLog
-from pipeline.reconstruct_inputs import (PlatformPose, Timeline, build_timeline, clock_std, measurement_rows,
+from pipeline.reconstruct_inputs import (Timeline, build_timeline, clock_std, measurement_rows, platform_pose,
                                          pivot_is_observable, pixel_noise_guess, usable_alignment)
 from pipeline.reconstruct_bias import (SLOW_ERROR_PRIOR_PX, predicted_pixels, slow_error_sigmas, slow_error_std,
                                       slow_residuals, stacked)
@@ -88,7 +88,8 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
     rig = session.rig
     cameras = list(calibrations)
     align = usable_alignment(platform_log, alignment)
-    pose = PlatformPose(platform_log.as_camera_sees_it(session.frame_interval_s), *align) if align else None
+    A_S = np.asarray(rig.suspension_point_m, float)
+    pose = platform_pose(platform_log.as_camera_sees_it(session.frame_interval_s), align, A_S, rig.main_cable_m) if align else None
     has_pivot = pose is None and pivot_is_observable(session, tracks, cameras)
     rows = measurement_rows(session, tracks, cameras, use_pivot=has_pivot)
     if pose:  # beyond the log A(t) is unknown: such pixels would pull the smoother's last covered rows
@@ -99,7 +100,6 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
     has_pivot = has_pivot and bool((rows["role"] == 2).any())
     layout = StateLayout(4 if has_payload else 2, has_pivot)
     timeline = build_timeline(rows, tracks["t_s"].to_numpy(float), session.frame_interval_s)
-    A_S = np.asarray(rig.suspension_point_m, float)
     A_nom = pose.suspension_point(A_S, timeline.times) if pose else np.tile(A_S, (len(timeline.times), 1))
 
     radii = np.zeros(len(ROLES))
@@ -338,8 +338,8 @@ def _results(timeline: Timeline, xs, std, std_parts, A_nom, layout: StateLayout,
     if off_log.any():
         first, last = timeline.grid_t[off_log].min(), timeline.grid_t[off_log].max()
         warn_once(log, ("off log", str(session.path), int(off_log.sum()), round(first, 3), round(last, 3)),
-                  "reconstruct: %d frame times (%.3f to %.3f s) lie outside the platform log: their angles are left "
-                  "empty (NaN, status bridged)", int(off_log.sum()), first, last)
+                  "reconstruct: %d frame times (%.3f to %.3f s) lie outside the platform log or in a gap of it not to "
+                  "be trusted: their angles are left empty (NaN, status bridged)", int(off_log.sum()), first, last)
         for arr in (q, q_std, q_filter, *q_parts):
             arr[off_log] = np.nan
     A = A_nom[e] + (x[:, layout.offset] if layout.pivot else 0.0)

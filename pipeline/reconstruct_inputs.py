@@ -21,6 +21,9 @@ from pipeline.ukf_model import ROLES
 
 log = logging.getLogger(__name__)
 
+# a log gap whose fill, tried beside it, moves A by more than this angle of the main cable leaves its
+# frames empty: beyond half the two-camera accuracy (0.05 of 0.1 deg) A(t) there is a guess
+FILL_TOLERANCE_DEG = 0.05
 _TIME_DECIMALS = 7  # measurement and grid times closer than 0.1 us are one filter event
 
 
@@ -170,13 +173,44 @@ def clock_std(alignment: dict, t_camera: np.ndarray) -> np.ndarray:
     return np.hypot(std0, (np.asarray(t_camera, float) - t0) * drift_std)
 
 
-class PlatformPose:
-    """The platform log as smooth functions of camera time (cubic splines of each channel)."""
+def platform_pose(platform_log: PlatformLog, align: tuple[float, float], A_S: np.ndarray,
+                  main_cable_m: float) -> "PlatformPose":
+    """The log on the camera's clock (align: offset s, drift ppm); a gap whose fill would move A_S (3,)
+    by more than FILL_TOLERANCE_DEG of the main cable is left out like the time beyond the log, with
+    a warning."""
+    pose = PlatformPose(platform_log, *align, A_S=A_S, fill_tolerance_m=main_cable_m * np.radians(FILL_TOLERANCE_DEG))
+    for gap, error_m in pose.untrusted:
+        warn_once(log, ("untrusted fill", platform_log.label(), gap.start),  # the fit judges it too: said once
+                  "%s: the fill of the log's gap t_s %.3f to %.3f s is not to be trusted (tried on the "
+                  "measured log beside it, it moves A by %.1f mm rms, %.2f deg of the main cable): its frames are "
+                  "left empty", platform_log.label(), gap.start, gap.end, 1e3 * error_m,
+                  np.degrees(error_m / main_cable_m))
+    return pose
 
-    def __init__(self, platform_log: PlatformLog, offset_s: float, drift_ppm: float):
+
+class PlatformPose:
+    """The platform log as smooth functions of camera time (cubic splines of each channel).
+
+    A_S (3,) and fill_tolerance_m: a gap of the log whose fill, tried on the measured log beside
+    it (LogGap.fill_error), would move the ship-frame point A_S by more than fill_tolerance_m rms
+    is untrusted: it is left out of :meth:`covers` like the time beyond the log.
+    """
+
+    def __init__(self, platform_log: PlatformLog, offset_s: float, drift_ppm: float,
+                 A_S: np.ndarray | None = None, fill_tolerance_m: float = np.inf):
         self.log, self.offset_s, self.drift_ppm = platform_log, offset_s, drift_ppm
         channels = np.column_stack([platform_log.roll, platform_log.pitch, platform_log.yaw, platform_log.translation])
         self.spline = CubicSpline(platform_log.t_s, channels, axis=0)
+        self.untrusted = [] if A_S is None else [
+            (gap, error) for gap in platform_log.gaps
+            if (error := self._fill_error_m(gap, A_S)) > fill_tolerance_m]
+
+    def _fill_error_m(self, gap, A_S: np.ndarray) -> float:
+        """Rms displacement (m) of A_S that the gap's fill error (6,) causes, channels independent."""
+        middle = (0.5 * (gap.start + gap.end) - self.offset_s) / (1.0 + self.drift_ppm * 1e-6)
+        lever = np.linalg.norm(self.suspension_sensitivity(A_S, np.array([middle]))[0], axis=1)  # (6,)
+        moved = np.where(lever > 0, lever * np.asarray(gap.fill_error), 0.0)  # a channel A_S does not feel: 0 even if inf
+        return float(np.sqrt(np.sum(moved**2)))
 
     def __call__(self, t_camera: np.ndarray) -> np.ndarray:
         """Camera times (N,) -> (N, 6) roll, pitch, yaw (rad), surge, sway, heave (m); outside the
@@ -184,10 +218,18 @@ class PlatformPose:
         tp = platform_time(t_camera, self.offset_s, self.drift_ppm)
         return self.spline(np.clip(tp, self.log.t_s[0], self.log.t_s[-1]))
 
+    def untrusted_spans(self) -> list[tuple[float, float]]:
+        """Camera-clock (start, end) of the untrusted gaps."""
+        scale = 1.0 + self.drift_ppm * 1e-6
+        return [((gap.start - self.offset_s) / scale, (gap.end - self.offset_s) / scale) for gap, _ in self.untrusted]
+
     def covers(self, t_camera: np.ndarray) -> np.ndarray:
-        """(N,) bool: the camera time maps inside the log."""
+        """(N,) bool: the camera time maps inside the log and outside its untrusted gaps."""
         tp = platform_time(t_camera, self.offset_s, self.drift_ppm)
-        return (tp >= self.log.t_s[0]) & (tp <= self.log.t_s[-1])
+        inside = (tp >= self.log.t_s[0]) & (tp <= self.log.t_s[-1])
+        for gap, _ in self.untrusted:
+            inside &= (tp <= gap.start) | (tp >= gap.end)
+        return inside
 
     def suspension_rate(self, A_S: np.ndarray, t_camera: np.ndarray, h_s: float = 0.005) -> np.ndarray:
         """dA/dt (N, 3) m/s of the ship-frame point A_S at camera times (N,), by central differences."""

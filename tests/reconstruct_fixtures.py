@@ -92,10 +92,12 @@ def truth_angles(t: np.ndarray, scale: float = 1.0) -> np.ndarray:
     return scale * np.sum(amp[None] * np.sin(w[None] * t[:, None, None] + ph[None]), axis=2)
 
 
-def rolling_pose(t: np.ndarray) -> np.ndarray:
-    """(N,) s platform time -> (N, 2) roll, pitch (rad): 9 deg / 14.8 s and 2 deg / 6 s."""
-    return np.column_stack([np.radians(9.0) * np.sin(2 * np.pi * t / 14.8),
-                            np.radians(2.0) * np.sin(2 * np.pi * t / 6.0 + 0.4)])
+def rolling_pose(t: np.ndarray, fast: bool = False) -> np.ndarray:
+    """(N,) s platform time -> (N, 2) roll, pitch (rad): 9 deg / 14.8 s and 2 deg / 6 s; fast: at the
+    pendulums' own periods, 1.5 deg / 0.9 s and 1.2 deg / 1.3 s."""
+    (a_roll, p_roll), (a_pitch, p_pitch) = ((1.5, 0.9), (1.2, 1.3)) if fast else ((9.0, 14.8), (2.0, 6.0))
+    return np.column_stack([np.radians(a_roll) * np.sin(2 * np.pi * t / p_roll),
+                            np.radians(a_pitch) * np.sin(2 * np.pi * t / p_pitch + 0.4)])
 
 
 @dataclass
@@ -108,6 +110,7 @@ class SynthConfig:
     gap_s: tuple | None = None  # (start, end): no camera sees anything
     cam_offsets_s: dict = field(default_factory=dict)  # camera -> clock offset of its frames
     platform_offset_s: float | None = None  # moving platform: t_platform = t_camera + offset
+    fast_platform: bool = False  # the platform moves at the pendulums' periods (rolling_pose)
     swing_scale: float = 1.0  # the truth's amplitude over truth_angles' ~10 deg
     seed: int = 1
 
@@ -116,7 +119,7 @@ def suspension_truth(t: np.ndarray, cfg: SynthConfig) -> np.ndarray:
     """A(t) (N, 3) in W: fixed, or rolling with the platform."""
     if cfg.platform_offset_s is None:
         return np.tile(A_S, (len(t), 1))
-    rp = rolling_pose(t + cfg.platform_offset_s)
+    rp = rolling_pose(t + cfg.platform_offset_s, cfg.fast_platform)
     return ship_to_world(A_S, rp[:, 0], rp[:, 1]).reshape(-1, 3)
 
 
@@ -148,10 +151,10 @@ def synth_tracks(session: Session, cals: dict[str, CameraCalibration], cfg: Synt
     return tracks.reset_index(drop=True), truth_angles(k * cfg.dt, cfg.swing_scale), n_out
 
 
-def platform_log_frame(duration_s: float, offset_s: float) -> pd.DataFrame:
+def platform_log_frame(duration_s: float, offset_s: float, fast: bool = False) -> pd.DataFrame:
     """A 100 Hz platform.csv (platform clock) covering the camera run mapped by ``offset_s``."""
     t = np.arange(offset_s - 1.0, offset_s + duration_s + 1.0, 0.01)
-    rp = np.degrees(rolling_pose(t))
+    rp = np.degrees(rolling_pose(t, fast))
     return pd.DataFrame({"t_s": t, "roll_deg": rp[:, 0], "pitch_deg": rp[:, 1]})
 
 

@@ -6,11 +6,13 @@ import json
 import logging
 
 import numpy as np
+import pandas as pd
 import pytest
 
 import align_fit_synth as synth
 from pipeline.errors import SessionError
 from pipeline.fit import fit_session
+from pipeline.fit_data import FitData, covered
 from pipeline.io_utils import write_json_atomic
 from pipeline.model import log_motion, params_from_session, sinusoidal_motion, still_motion
 from pipeline.platform_log import read_platform_log
@@ -164,6 +166,28 @@ def test_a_window_beyond_the_record_fits_what_there_is_and_says_so(tmp_path, cap
         result = fit_session(guess_s, aligned, None, None)
     assert "key 'fit.window_s' [1, 15] s reaches beyond the record (0.000 to 2.970 s)" in caplog.text
     assert result.info["window_s"] == pytest.approx([1.02, 2.97], abs=0.011)
+
+
+@pytest.mark.parametrize("period_s", [6.0, 0.9])
+def test_the_fit_does_not_simulate_through_an_untrusted_log_gap(tmp_path, caplog, period_s):
+    """0.4 s missing from the log at 4 s. Its fill drives the simulation: in a swell (6 s) it is trusted
+    and the window stays whole; at a pendulum's period (0.9 s) it is a guess that would stay in the
+    swing after it, so the fit keeps the longest stretch beside it (4.4-11 s) and says so."""
+    session = synth.write_session(tmp_path / "s", GUESS)
+    t = np.arange(0.0, 12.0, 0.01)
+    roll = 1.5 * np.sin(2 * np.pi * t / period_s)
+    frame = pd.DataFrame({"t_s": t, "roll_deg": roll, "pitch_deg": 0.5 * roll})
+    frame[(t < 4.0) | (t > 4.4)].to_csv(tmp_path / "platform.csv", index=False)
+    plog = read_platform_log(tmp_path / "platform.csv")
+    t_cam = np.arange(0.5, 11.0, synth.FRAME_S)
+    data = FitData(t_cam, np.zeros((t_cam.size, 4)), np.ones((t_cam.size, 4)))
+    with caplog.at_level(logging.WARNING):
+        kept = covered(data, plog, 0.0, 0.0, (0.0, 12.0), session.rig)
+    if period_s > 1.0:
+        assert kept.t.size == t_cam.size and "longest stretch" not in caplog.text
+    else:
+        assert kept.t[0] == pytest.approx(4.41, abs=0.031) and kept.t[-1] == t_cam[-1]
+        assert "the fit simulates only camera time 4.4" in caplog.text
 
 
 def test_restarts_keep_the_lowest_cost_and_report_the_minima(tmp_path, monkeypatch):

@@ -106,14 +106,35 @@ def test_a_gap_is_filled_along_the_motion_and_jitter_is_no_gap(tmp_path, caplog)
     with caplog.at_level(logging.WARNING):
         log = read_platform_log(tmp_path / "gap.csv")
     assert "gap.csv: 1 gap(s) in the log" in caplog.text and "from t_s 7.19" in caplog.text
-    (start, end), = log.gaps
+    (start, end, _), = log.gaps
     inside = (log.t_s > start) & (log.t_s < end)
     assert inside.sum() >= 100 and np.all(np.diff(log.t_s) > 0)
     fill_err = np.abs(np.degrees(log.roll[inside]) - swell(log.t_s[inside])).max()
     chord_err = np.abs(np.interp(log.t_s[inside], [start, end], swell(np.array([start, end])))
                        - swell(log.t_s[inside])).max()
     assert fill_err < 0.04 and chord_err > 4 * fill_err
+    assert np.degrees(log.gaps[0].fill_error[0]) < 0.03  # the same fill tried beside the gap
     assert log.cropped(0.0, 5.0).gaps == () and log.smoothed(0.01).gaps == log.gaps
+
+
+@pytest.mark.parametrize("gap_s, trusted", [(0.1, True), (0.4, False)])
+def test_a_fill_in_fast_motion_is_tried_beside_the_gap(tmp_path, gap_s, trusted):
+    """Motion at a pendulum's periods (0.9 s and 1.3 s): a short gap is filled through a shorter reach and
+    its trial error says so; a 0.4 s gap is beyond a cubic, and its trial error says that too."""
+    rng = np.random.default_rng(2)
+    t = np.arange(0, 12, 0.005)
+    motion = lambda x: 1.5 * np.sin(2 * np.pi * x / 0.9) + 1.2 * np.sin(2 * np.pi * x / 1.3)  # noqa: E731
+    frame = pd.DataFrame({"t_s": t, "roll_deg": motion(t) + rng.normal(0, 0.01, t.size), "pitch_deg": 0 * t})
+    frame[(t < 6.0) | (t > 6.0 + gap_s)].to_csv(tmp_path / "gap.csv", index=False)
+    log = read_platform_log(tmp_path / "gap.csv")
+    gap = log.gaps[0]
+    inside = (log.t_s > gap.start) & (log.t_s < gap.end)
+    fill_err = np.sqrt(np.mean((np.degrees(log.roll[inside]) - motion(log.t_s[inside])) ** 2))
+    trial = np.degrees(gap.fill_error[0])
+    if trusted:
+        assert fill_err < 0.03 and trial < 0.03  # through the swell's 0.5 s reach: 0.33 deg
+    else:
+        assert fill_err > 0.1 and trial > 0.1
 
 
 def test_a_clock_coarser_than_the_rate_is_put_back_on_the_sample_grid(tmp_path, caplog):

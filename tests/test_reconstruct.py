@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import logging
 
 import numpy as np
 import pandas as pd
@@ -236,6 +237,39 @@ def test_frames_beyond_the_platform_log_are_left_empty(tmp_path):
     assert rec.aligned.loc[beyond, "roll_deg"].isna().all()
     err = angle_errors(rec.angles, truth)[~beyond[: len(truth)]]
     assert np.all(np.sqrt(np.mean(err ** 2, axis=0)) <= 0.1)
+
+
+@pytest.mark.parametrize("fast", [False, True])
+def test_frames_in_a_log_gap_are_kept_only_where_its_fill_can_be_trusted(tmp_path, caplog, fast):
+    """0.4 s missing from the log at 5 s. In a swell the cubic fill is trusted: the gap's frames are
+    measured, as the full log would give them. At the pendulums' own periods (sweep 7) it is not: tried on the log
+    beside the gap it strays by tenths of a degree, so the gap's frames are left empty (NaN,
+    bridged) instead of measured from a guessed A(t), and the rest keeps its accuracy."""
+    offset = 3.25
+    session = make_session(tmp_path / "s")
+    cals = two_cameras()
+    cfg = SynthConfig(duration_s=10.0, platform_offset_s=offset, fast_platform=fast, seed=11)
+    tracks, truth, _ = synth_tracks(session, cals, cfg)
+    frame = platform_log_frame(10.0, offset, fast)
+    gap = (offset + 5.0, offset + 5.4)
+    frame[(frame["t_s"] < gap[0]) | (frame["t_s"] > gap[1])].to_csv(tmp_path / "platform.csv", index=False)
+    with caplog.at_level(logging.WARNING):
+        plog = read_platform_log(tmp_path / "platform.csv")
+        rec = reconstruct_exact(session, tracks, cals, plog, {"offset_s": offset, "drift_ppm": 0.0, "method": "manual"})
+    t = rec.angles["t_s"].to_numpy()[: len(truth)]
+    in_gap = (t + offset > plog.gaps[0].start) & (t + offset < plog.gaps[0].end)
+    assert in_gap.sum() == 14  # 0.41 s between the samples either side, 0.03 s frames
+    assert ("is not to be trusted" in caplog.text) == fast
+    assert (rec.angles["status"].to_numpy()[: len(truth)][in_gap] == ("bridged" if fast else "measured")).all()
+    err = angle_errors(rec.angles, truth)
+    assert np.isnan(err[in_gap]).all() == fast
+    assert np.all(np.sqrt(np.mean(err[~in_gap] ** 2, axis=0)) <= 0.1)
+    if not fast:
+        full = platform_log_frame(10.0, offset, fast)
+        full.to_csv(tmp_path / "full.csv", index=False)
+        ref = reconstruct_exact(session, tracks, cals, read_platform_log(tmp_path / "full.csv"),
+                                {"offset_s": offset, "drift_ppm": 0.0, "method": "manual"})
+        assert np.abs(err[in_gap] - angle_errors(ref.angles, truth)[in_gap]).max() < 0.005
 
 
 def test_grid_follows_the_clock_when_counters_start_elsewhere(tmp_path):
