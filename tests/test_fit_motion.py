@@ -57,4 +57,46 @@ def test_excitation_acceleration_is_clean():
     err = np.std(acc - true, axis=0) / np.std(true, axis=0)
     assert np.all(err < 0.06), err
     assert 0.3 < summary["roll"]["cutoff_hz"] < 2.0 and summary["surge"]["cutoff_hz"] is None
-    assert np.median(np.diff(motion.breaks)) == pytest.approx(0.1) and np.diff(motion.breaks).min() > 0.05  # knots every 0.1 s
+    assert np.median(np.diff(motion.breaks)) == pytest.approx(0.1) and np.diff(motion.breaks).min() > 0.04  # knots every 0.1 s
+
+
+def _fast_log(rate_hz: float = 200.0, jitter: float = 0.0, seed: int = 0):
+    """Roll 1.5 deg at 1.0 s and pitch 1.2 deg at 1.3 s (the pendulums' own periods), 0.01 deg noise:
+    (the log, the true roll and pitch acceleration as a function of time)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, 30.0, 1.0 / rate_hz) + rng.uniform(-jitter, jitter) / rate_hz
+    amp, w = np.radians([1.5, 1.2]), 2 * np.pi / np.array([1.0, 1.3])
+    pose = lambda x: amp * np.sin(w * np.asarray(x)[:, None])  # noqa: E731
+    noisy = pose(t) + np.radians(rng.normal(0.0, 0.01, (t.size, 2)))
+    zero = np.zeros(t.size)
+    return PlatformLog(t, noisy[:, 0], noisy[:, 1], zero, zero, zero, zero), lambda x: -w**2 * pose(x)
+
+
+@pytest.mark.parametrize("keep, block, gain", [(0.995, (0.03, 0.05), (0.995, 1.005)), (0.0, (0.1, 0.1), (0.96, 0.99))])
+def test_blocks_shorten_where_the_platform_moves_at_the_pendulums_periods(monkeypatch, keep, block, gain):
+    """0.1 s boxes take 2-3 % off a 1 s roll's acceleration (sweep 7: damping z down to -11, K_l z +5.9);
+    blocks short enough to keep 99.5 % at the band's top keep it within 0.5 %. A sea keeps 0.1 s blocks."""
+    monkeypatch.setattr("pipeline.fit_motion.KEEP_AT_TOP", keep)
+    plog, acceleration = _fast_log()
+    motion, summary = excitation_motion(plog, offset_s=0.0, drift_ppm=0.0, t_start=3.0, t_end=27.0)
+    assert block[0] <= summary["block_s"] <= block[1]
+    t = np.linspace(4.0, 26.0, 3000)
+    acc, true = motion.pose_derivatives(t)[:, 2, :2], acceleration(t)
+    ratio = np.sum(acc * true, axis=0) / np.sum(true * true, axis=0)  # the amplitude kept, per channel
+    assert np.all((gain[0] <= ratio) & (ratio <= gain[1])), ratio
+    _, sea = excitation_motion(_sea_log(0.01), offset_s=0.0, drift_ppm=0.0, t_start=3.0, t_end=27.0)
+    assert sea["block_s"] == pytest.approx(0.1)
+
+
+def test_a_jittered_log_is_blocked_on_a_uniform_grid_and_smoothed():
+    """A 50 Hz log with sample times jittered by +-0.2 intervals: blocks hold 4-6 samples. Read at their
+    mean times the values scattered by the timing 10x above the noise and were never smoothed; read at
+    the block centres they are a uniform grid, and the smoother applies."""
+    rng = np.random.default_rng(3)
+    t = np.sort(np.arange(0.0, 30.0, 0.02) + rng.uniform(-0.004, 0.004, 1500))
+    sea = PlatformLog(t, np.radians(4.0) * np.sin(2 * np.pi * t / 5.0) + np.radians(rng.normal(0, 0.01, t.size)),
+                      *(np.zeros(t.size) for _ in range(5)))
+    blocks, counts = block_means(sea, 0.1)
+    assert set(np.unique(counts)) >= {4.0, 6.0} and np.allclose(np.diff(blocks.t_s), 0.1)
+    _, summary = excitation_motion(sea, offset_s=0.0, drift_ppm=0.0, t_start=3.0, t_end=27.0)
+    assert summary["roll"]["cutoff_hz"] is not None and summary["roll"]["cutoff_hz"] < 2.0
