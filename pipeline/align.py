@@ -33,6 +33,9 @@ MIN_SAMPLES = 20  # status-ok samples a track needs to take part
 MIN_R2 = 0.5  # share of the tracked pixel motion the logged motion must explain
 CLUSTER_S = 0.2  # s, residuals this close in time share log noise: one cluster of the covariance
 GAP_MARGIN_S = 0.05  # s, samples this close to a gap of the log are left out too (the coarse clock's error)
+# s, the offset's std floor with inter-frame video: the intra pictures' own lag, which no picture in the
+# video shows (the predicted pictures' lag relative to them is taken out: _on_intra_timing)
+INTRA_LAG_STD_S = 1.0e-3
 DERIV_H = 0.01  # s, central-difference step of d(pixel)/d(platform time), over a few log samples
 
 
@@ -101,10 +104,26 @@ def estimate_alignment(session, tracks: pd.DataFrame, calibrations: dict[str, Ca
     on_intra = _on_intra_timing(platform_tracks, predicted)  # inter-frame video: pivot lag of predicted pictures
     if on_intra is not None:
         result, _ = _refine(on_intra, platform_log, coarse, cfg.drift_ppm)
+    if any(has_picture_types(pd.DataFrame({"picture": tr.picture})) for tr in platform_tracks):
+        result = _with_intra_lag(result)
     result.extra.update(covers=covered == span, covered_s=list(covered))
     log.info("alignment: offset %.4f +- %.4f s, drift %.1f +- %.1f ppm, quality %.2f", result.offset_s,
              result.offset_std_s, result.drift_ppm, result.drift_std_ppm, result.quality)
     return result
+
+
+def _with_intra_lag(result: AlignmentResult) -> AlignmentResult:
+    """The result with INTRA_LAG_STD_S added in quadrature to the offset's std (both forms), and
+    recorded as extra["offset_std_codec_s"]: the intra pictures' own lag is not seen in the video.
+
+    Measured: a platform moving at 1.0 / 1.3 s periods (two 10 s mp4v seeds) aligned 0.91 / 0.81 ms
+    early with a std of 0.09-0.10 ms at mid-record (z -9); the same seeds in PNG frames -0.01 / +0.04
+    ms (std 0.05); the sea5 sample's mp4v +0.05 (std 0.34). docs/alignment.md.
+    """
+    extra = dict(result.extra, offset_std_codec_s=INTRA_LAG_STD_S,
+                 offset_std_mid_s=float(np.hypot(result.extra["offset_std_mid_s"], INTRA_LAG_STD_S)))
+    return dataclasses.replace(result, offset_std_s=float(np.hypot(result.offset_std_s, INTRA_LAG_STD_S)),
+                               extra=extra)
 
 
 def _platform_tracks(session, tracks: pd.DataFrame, calibrations) -> list[_Track]:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import align_fit_synth as synth
-from pipeline.align import estimate_alignment
+from pipeline.align import INTRA_LAG_STD_S, estimate_alignment
 from pipeline.errors import DataError, StageError
 from pipeline.platform_log import read_platform_log
 
@@ -52,8 +52,12 @@ def test_predicted_pictures_lag_is_taken_out_of_the_offset(tmp_path):
     plain = estimate_alignment(session, lagged.drop(columns="picture"), cams, plog)
     fixed = estimate_alignment(session, lagged, cams, plog)
     assert plain.offset_s - OFFSET_S < -2.5e-3  # the lag, in the offset
-    assert abs(fixed.offset_s - OFFSET_S) < max(3 * fixed.offset_std_s, 1e-3)
+    assert abs(fixed.offset_s - OFFSET_S) < 1e-3
     assert abs(fixed.drift_ppm - DRIFT_PPM) < 3 * fixed.drift_std_ppm
+    # the intra pictures' own lag is unseen: the offset's std keeps a floor for it, frame folders none
+    assert fixed.extra["offset_std_codec_s"] == INTRA_LAG_STD_S and fixed.offset_std_s >= INTRA_LAG_STD_S
+    assert fixed.extra["offset_std_mid_s"] >= INTRA_LAG_STD_S
+    assert "offset_std_codec_s" not in plain.extra and plain.offset_std_s < INTRA_LAG_STD_S
 
 
 def test_offset_found_far_from_the_search_centre(tmp_path):
