@@ -248,13 +248,17 @@ def _input_covariance(problem: Problem, res, platform_log: PlatformLog) -> np.nd
     offset, drift = problem.clock
     scale = (1.0 + (res.fun / F_SCALE) ** 2) ** -0.25  # soft_l1's sqrt(rho') at the solution
     step = -np.linalg.pinv(res.jac.T @ res.jac) @ res.jac.T  # (n, M)
-    shifts = []
-    for _ in range(INPUT_DRAWS):
-        motion, _ = excitation_motion(renoised(platform_log, rng), offset, drift, problem.data.t[0], problem.data.t[-1])
+
+    def shift(noisy: PlatformLog) -> np.ndarray:
+        motion, _ = excitation_motion(noisy, offset, drift, problem.data.t[0], problem.data.t[-1])
         redraw = Problem(problem.params, problem.table, motion, problem.data, problem.clock, problem.pool,
                           problem.prior_deg, problem.lag_prior_all)
-        shifts.append(step @ ((redraw.residuals(res.x) - res.fun) * scale))
-    return np.atleast_2d(np.cov(np.array(shifts), rowvar=False))
+        return step @ ((redraw.residuals(res.x) - res.fun) * scale)
+
+    # the draws in order from one generator (the same draws on any thread count), denoised and simulated
+    # on the fit's threads
+    draws = [renoised(platform_log, rng) for _ in range(INPUT_DRAWS)]
+    return np.atleast_2d(np.cov(np.array(list(problem.pool.map(shift, draws))), rowvar=False))
 
 
 def _result(table, std, corr, data: FitData, sim: np.ndarray, info: dict) -> FitResult:

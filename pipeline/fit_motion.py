@@ -36,7 +36,7 @@ log = logging.getLogger(__name__)
 
 BLOCK_S = 0.1  # block length of the means, and the knot spacing of the excitation spline
 MARGIN_S = 2.0  # log kept around the window: the smoother's end effects stay outside it
-INTERP_LAM = 1e-9  # log_motion's smoothing of the already smooth block means: (near) interpolation
+INTERP_LAM = 0.0  # log_motion's smoothing of the already smooth block means: none (interpolation)
 SNR_MIN = 10.0  # periodogram power over the noise's that counts as motion
 HALF_OVER_TOP = 4.0  # the smoother's half-amplitude frequency over the motion band's top
 KEEP_AT_TOP = 0.995  # a block keeps this share of the amplitude at the motion band's top (block_length)
