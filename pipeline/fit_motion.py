@@ -15,8 +15,8 @@ frequency is twice the top of the band where the channel's periodogram stands 10
 its noise (a Wiener-like choice; the discrepancy principle, residual rms = noise std,
 proved unstable: +-8 % in the noise estimate moved the cutoff 1.2-2.3 Hz). The noise std comes from the raw samples' second differences (robust
 MAD), which white noise dominates for any log sampled well above its motion band. The
-smoothed block means then become the knots (every block) of log_motion's near-
-interpolating spline, so the integrator meets 10 knots per second instead of 50-200.
+smoothed block means then become the knots (every block) of log_motion's interpolating
+natural cubic, so the integrator meets 10 knots per second (a ship's motion) instead of 50-200.
 See docs/fit.md.
 """
 
