@@ -103,7 +103,10 @@ class PlatformLog:
         out = t if dt_s is None else np.arange(t[0], t[-1], dt_s)
         smooth = lambda x: np.interp(out, t, gaussian_filter1d(np.interp(t, self.t_s, x), sigma_s / fine,  # noqa: E731
                                                                mode="nearest"))
-        return PlatformLog(out, *(smooth(getattr(self, c)) for c in CHANNELS), path=self.path, gaps=self.gaps)
+        # a filled gap's samples reach 3 sigma into the smoothed log on either side: so far the gap extends
+        reach = 3.0 * sigma_s
+        gaps = tuple(gap._replace(start=gap.start - reach, end=gap.end + reach) for gap in self.gaps)
+        return PlatformLog(out, *(smooth(getattr(self, c)) for c in CHANNELS), path=self.path, gaps=gaps)
 
     def as_camera_sees_it(self, frame_interval_s: float) -> "PlatformLog":
         """This log smoothed (sigma SMOOTH_SIGMA frame intervals) when sampled more than 1 / SMOOTH_BELOW

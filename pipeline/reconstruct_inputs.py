@@ -24,6 +24,8 @@ log = logging.getLogger(__name__)
 # a log gap whose fill, tried beside it, moves A by more than this angle of the main cable leaves its
 # frames empty: beyond half the two-camera accuracy (0.05 of 0.1 deg) A(t) there is a guess
 FILL_TOLERANCE_DEG = 0.05
+# the spline through the log rings on past an untrusted fill's kink at its ends: samples left out beside it
+SPLINE_RINGING_SAMPLES = 3
 _TIME_DECIMALS = 7  # measurement and grid times closer than 0.1 us are one filter event
 
 
@@ -221,14 +223,17 @@ class PlatformPose:
     def untrusted_spans(self) -> list[tuple[float, float]]:
         """Camera-clock (start, end) of the untrusted gaps."""
         scale = 1.0 + self.drift_ppm * 1e-6
-        return [((gap.start - self.offset_s) / scale, (gap.end - self.offset_s) / scale) for gap, _ in self.untrusted]
+        ringing = SPLINE_RINGING_SAMPLES * self.log.median_interval_s()
+        return [((gap.start - ringing - self.offset_s) / scale, (gap.end + ringing - self.offset_s) / scale)
+                for gap, _ in self.untrusted]
 
     def covers(self, t_camera: np.ndarray) -> np.ndarray:
         """(N,) bool: the camera time maps inside the log and outside its untrusted gaps."""
         tp = platform_time(t_camera, self.offset_s, self.drift_ppm)
         inside = (tp >= self.log.t_s[0]) & (tp <= self.log.t_s[-1])
+        ringing = SPLINE_RINGING_SAMPLES * self.log.median_interval_s()
         for gap, _ in self.untrusted:
-            inside &= (tp <= gap.start) | (tp >= gap.end)
+            inside &= (tp <= gap.start - ringing) | (tp >= gap.end + ringing)
         return inside
 
     def suspension_rate(self, A_S: np.ndarray, t_camera: np.ndarray, h_s: float = 0.005) -> np.ndarray:

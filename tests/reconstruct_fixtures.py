@@ -151,9 +151,9 @@ def synth_tracks(session: Session, cals: dict[str, CameraCalibration], cfg: Synt
     return tracks.reset_index(drop=True), truth_angles(k * cfg.dt, cfg.swing_scale), n_out
 
 
-def platform_log_frame(duration_s: float, offset_s: float, fast: bool = False) -> pd.DataFrame:
-    """A 100 Hz platform.csv (platform clock) covering the camera run mapped by ``offset_s``."""
-    t = np.arange(offset_s - 1.0, offset_s + duration_s + 1.0, 0.01)
+def platform_log_frame(duration_s: float, offset_s: float, fast: bool = False, rate_hz: float = 100.0) -> pd.DataFrame:
+    """A platform.csv (platform clock) covering the camera run mapped by ``offset_s``."""
+    t = np.arange(offset_s - 1.0, offset_s + duration_s + 1.0, 1.0 / rate_hz)
     rp = np.degrees(rolling_pose(t, fast))
     return pd.DataFrame({"t_s": t, "roll_deg": rp[:, 0], "pitch_deg": rp[:, 1]})
 

@@ -114,7 +114,9 @@ def test_a_gap_is_filled_along_the_motion_and_jitter_is_no_gap(tmp_path, caplog)
                        - swell(log.t_s[inside])).max()
     assert fill_err < 0.04 and chord_err > 4 * fill_err
     assert np.degrees(log.gaps[0].fill_error[0]) < 0.03  # the same fill tried beside the gap
-    assert log.cropped(0.0, 5.0).gaps == () and log.smoothed(0.01).gaps == log.gaps
+    assert log.cropped(0.0, 5.0).gaps == ()
+    (wide_start, wide_end, _), = log.smoothed(0.01).gaps  # the smoothing spreads the fill 3 sigma either side
+    assert (wide_start, wide_end) == pytest.approx((start - 0.03, end + 0.03))
 
 
 @pytest.mark.parametrize("gap_s, trusted", [(0.1, True), (0.4, False)])

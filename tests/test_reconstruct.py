@@ -241,7 +241,7 @@ def test_frames_beyond_the_platform_log_are_left_empty(tmp_path):
 
 @pytest.mark.parametrize("fast", [False, True])
 def test_frames_in_a_log_gap_are_kept_only_where_its_fill_can_be_trusted(tmp_path, caplog, fast):
-    """0.4 s missing from the log at 5 s. In a swell the cubic fill is trusted: the gap's frames are
+    """0.6 s missing from a 200 Hz log at 5 s. In a swell the cubic fill is trusted: the gap's frames are
     measured, as the full log would give them. At the pendulums' own periods (sweep 7) it is not: tried on the log
     beside the gap it strays by tenths of a degree, so the gap's frames are left empty (NaN,
     bridged) instead of measured from a guessed A(t), and the rest keeps its accuracy."""
@@ -250,22 +250,26 @@ def test_frames_in_a_log_gap_are_kept_only_where_its_fill_can_be_trusted(tmp_pat
     cals = two_cameras()
     cfg = SynthConfig(duration_s=10.0, platform_offset_s=offset, fast_platform=fast, seed=11)
     tracks, truth, _ = synth_tracks(session, cals, cfg)
-    frame = platform_log_frame(10.0, offset, fast)
-    gap = (offset + 5.0, offset + 5.4)
+    frame = platform_log_frame(10.0, offset, fast, rate_hz=200.0)  # smoothed as the camera sees it
+    gap = (offset + 5.0, offset + 5.6)
     frame[(frame["t_s"] < gap[0]) | (frame["t_s"] > gap[1])].to_csv(tmp_path / "platform.csv", index=False)
     with caplog.at_level(logging.WARNING):
         plog = read_platform_log(tmp_path / "platform.csv")
         rec = reconstruct_exact(session, tracks, cals, plog, {"offset_s": offset, "drift_ppm": 0.0, "method": "manual"})
     t = rec.angles["t_s"].to_numpy()[: len(truth)]
     in_gap = (t + offset > plog.gaps[0].start) & (t + offset < plog.gaps[0].end)
-    assert in_gap.sum() == 14  # 0.41 s between the samples either side, 0.03 s frames
+    assert in_gap.sum() == 20  # 0.605 s between the samples either side, 0.03 s frames
     assert ("is not to be trusted" in caplog.text) == fast
     assert (rec.angles["status"].to_numpy()[: len(truth)][in_gap] == ("bridged" if fast else "measured")).all()
     err = angle_errors(rec.angles, truth)
     assert np.isnan(err[in_gap]).all() == fast
-    assert np.all(np.sqrt(np.mean(err[~in_gap] ** 2, axis=0)) <= 0.1)
+    assert np.all(np.sqrt(np.nanmean(err[~in_gap] ** 2, axis=0)) <= 0.1)
+    # beside an untrusted gap the smoothed log still holds its fill (3 sigma) and the spline rings:
+    # left out too (before: theta1 / psi1 7.5 / 19 std off at the first frame after the gap)
+    std = rec.angles[STD_COLS].to_numpy()[: len(truth)]
+    assert np.nanmax(np.abs(err) / std) < 4.0 and np.isnan(err).any(axis=1).sum() == (24 if fast else 0)
     if not fast:
-        full = platform_log_frame(10.0, offset, fast)
+        full = platform_log_frame(10.0, offset, fast, rate_hz=200.0)
         full.to_csv(tmp_path / "full.csv", index=False)
         ref = reconstruct_exact(session, tracks, cals, read_platform_log(tmp_path / "full.csv"),
                                 {"offset_s": offset, "drift_ppm": 0.0, "method": "manual"})
