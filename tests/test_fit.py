@@ -172,7 +172,8 @@ def test_a_window_beyond_the_record_fits_what_there_is_and_says_so(tmp_path, cap
 def test_the_fit_does_not_simulate_through_an_untrusted_log_gap(tmp_path, caplog, period_s):
     """0.4 s missing from the log at 4 s. Its fill drives the simulation: in a swell (6 s) it is trusted
     and the window stays whole; at a pendulum's period (0.9 s) it is a guess that would stay in the
-    swing after it, so the fit keeps the longest stretch beside it (4.4-11 s) and says so."""
+    swing after it, so the fit keeps the longest stretch beside it (from 4.43 s: the gap and three samples of
+    the spline's ringing) and says so."""
     session = synth.write_session(tmp_path / "s", GUESS)
     t = np.arange(0.0, 12.0, 0.01)
     roll = 1.5 * np.sin(2 * np.pi * t / period_s)
@@ -186,7 +187,7 @@ def test_the_fit_does_not_simulate_through_an_untrusted_log_gap(tmp_path, caplog
     if period_s > 1.0:
         assert kept.t.size == t_cam.size and "longest stretch" not in caplog.text
     else:
-        assert kept.t[0] == pytest.approx(4.41, abs=0.031) and kept.t[-1] == t_cam[-1]
+        assert kept.t[0] == pytest.approx(4.46, abs=0.031) and kept.t[-1] == t_cam[-1]
         assert "the fit simulates only camera time 4.4" in caplog.text
 
 
