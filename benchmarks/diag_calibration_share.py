@@ -13,8 +13,6 @@ quotes the result.
 
 from __future__ import annotations
 
-import argparse
-import logging
 import sys
 from pathlib import Path
 
@@ -26,6 +24,7 @@ from calibration.io import load_calibration  # noqa: E402
 from pipeline.reconstruct import reconstruct  # noqa: E402
 from pipeline.session import ANGLES, load_session  # noqa: E402
 from pipeline.stages import Context  # noqa: E402
+from seed_dirs import seed_folders  # noqa: E402
 
 
 def seed_ratios(seed: Path) -> list[tuple[float, float]]:
@@ -41,12 +40,8 @@ def seed_ratios(seed: Path) -> list[tuple[float, float]]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("folders", type=Path, nargs="+", help="bench_honesty.py --out folders")
-    args = parser.parse_args()
-    logging.basicConfig(level=logging.ERROR)
     rows = []
-    for seed in sorted(s for folder in args.folders for s in folder.glob("seed_*")):
+    for seed in seed_folders(__doc__.splitlines()[0]):
         rows.append(seed_ratios(seed))
         print(f"{seed.parent.name}/{seed.name}: " + "  ".join(
             f"{a} {e:.4f} / {s:.4f}" for a, (e, s) in zip(ANGLES, rows[-1])), flush=True)

@@ -12,8 +12,8 @@ pixel covariance of camera c's markers from its calibration parameters' covarian
 Sigma_c: the intrinsics' full covariance from the calibration's quality report
 (``extra["quality"]["cov"]``, the k1-k2-k3 and fx-fy correlations kept; an older report's
 focal and centre std alone; defaults 0.1 % focal, 0.5 px centre, distortion 0); the pose from the world-board image
-when the session describes it: solvePnP's covariance sigma_b^2 (J_b' J_b)^-1 of the board's
-corner pixels (sigma_b: the report's extrinsics RMS and the detector's own CORNER_BIAS_PX in quadrature),
+when the session describes it: solvePnP's covariance sigma^2 (J_b' J_b)^-1 of the board's
+corner pixels (sigma: the report's extrinsics RMS) plus a shift of the whole board image (BOARD_SHIFT_PX),
 and the pose's correlation with the intrinsics (the pose absorbs an intrinsics error so that
 the board stays reprojected, which pins the pixels near it). Without a board: 0.1 deg and
 5 mm per axis on rvec and tvec, independent.
@@ -35,12 +35,15 @@ from pipeline.ukf_model import MarkerProjector, sphere_image_centre
 log = logging.getLogger(__name__)
 
 INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")  # jacobian columns 6..14
-# The world board's corner error per coordinate: the PnP residuals' noise (from the report's
-# extrinsics RMS) and, in quadrature, the corner detector's own error, which a pose change
-# partly absorbs so the residuals cannot show it: noise free, the saddle fit is 0.02 px rms off
-# on 6-12 px squares (docs/calibration.md). Without it, on 16 clean-rendered world boards the
-# poses' errors were 1.75x their predicted variance (mean Mahalanobis^2 / 6); with it 1.0.
-CORNER_BIAS_PX = 0.02
+# The world board's corner error: the PnP residuals' white noise (from the report's extrinsics RMS) and
+# a shift of the whole board image that the pose absorbs, so the residuals cannot show it (the corner
+# detector's own bias). On 12 clean-rendered world boards with their true intrinsics the poses' errors
+# beyond the white noise lay all in the two best-determined directions of the pose (z^2 6.1 and 2.65;
+# 0.5-0.7 in the four others, which carry 99 % of what the rig's image feels): a shift of 0.005 px per
+# axis gives mean Mahalanobis^2 / 6 0.82 (white alone 1.87). The former 0.02 px of white corner noise
+# in quadrature spread it over every direction: the rig's pixels then got 1.7x their error's variance
+# (docs/reconstruction.md, "The world board's corner error").
+BOARD_SHIFT_PX = 0.005
 BOARD_SIGMA_UNSTATED_PX = 0.05  # a calibration file whose quality report states no extrinsics RMS
 ANGLE_PRIOR_RAD = 0.5  # weak prior in the gain: an unobservable angle gets a large, finite std
 PIVOT_PRIOR_M = 0.3  # and the pivot offset (the filter's prior std of dA)
@@ -109,7 +112,8 @@ def parameter_cov(cal: CameraCalibration, board_W: np.ndarray | None) -> np.ndar
     """Covariance (15, 15) of (rvec, tvec, fx, fy, cx, cy, k1, k2, p1, p2, k3).
 
     board_W (B, 3): world corners of the board image that fixed the pose, or None.
-    With a board: d pose = -M (J_bk d k + e), M = (J_bp' J_bp)^-1 J_bp', e ~ N(0, sigma_b^2 I).
+    With a board: d pose = -M (J_bk d k + e + 1 s), M = (J_bp' J_bp)^-1 J_bp', e ~ N(0, sigma^2 I) the
+    corners' white noise, s ~ N(0, BOARD_SHIFT_PX^2 I_2) a shift of the whole board image.
     Without: the pose covariance the file states, else 0. Nothing is assumed that the
     calibration does not state (:func:`unstated_uncertainty` names what is left out).
     A calibration stating rms_px = 0 and no parameter std is exact (synthetic): zero.
@@ -132,9 +136,9 @@ def parameter_cov(cal: CameraCalibration, board_W: np.ndarray | None) -> np.ndar
     rms = quality.get("extrinsics_rms_px")
     dof = max(J.shape[0] - 6, 1)
     noise = float(rms) * np.sqrt(J.shape[0] / 2 / dof) if rms is not None else BOARD_SIGMA_UNSTATED_PX
-    sigma_b = float(np.hypot(noise, CORNER_BIAS_PX))
+    shifted = M @ np.tile(np.eye(2), (J.shape[0] // 2, 1))  # d pose / d (the whole board image moved) (6, 2)
     T = -M @ Jk  # d pose / d k through the board fit (6, 9)
-    S[:6, :6] = T @ Sk @ T.T + sigma_b**2 * info_inv
+    S[:6, :6] = T @ Sk @ T.T + noise**2 * info_inv + BOARD_SHIFT_PX**2 * shifted @ shifted.T
     S[:6, 6:] = T @ Sk
     S[6:, :6] = S[:6, 6:].T
     return S
