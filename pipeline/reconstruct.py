@@ -156,16 +156,19 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
         noise, correlated_s = platform_log.noise_as_camera_sees_it(session.frame_interval_s)
         log_noise = (noise, correlated_s / session.frame_interval_s, state_std[:, layout.angles])
     std_parts, info["slow_error_px"] = _systematic_std(h, xs[e], A_nom[e], cam_roles, setup.sigma_px, covs, pose,
-                                                       A_S, timeline.grid_t, alignment, slow, log_noise)
+                                                       A_S, timeline.grid_t, alignment, slow, log_noise,
+                                                       has_picture_types(rows))
     return _results(timeline, xs, state_std, std_parts, A_nom, layout, session, has_payload, pose, info)
 
 
 def _systematic_std(h: MarkerProjector, x, A, cam_roles: list[np.ndarray], sigma_px, covs, pose, A_S, t, alignment,
-                    slow: tuple[np.ndarray, np.ndarray], log_noise) -> tuple[tuple[np.ndarray, ...], float]:
+                    slow: tuple[np.ndarray, np.ndarray], log_noise,
+                    inter_frame: bool) -> tuple[tuple[np.ndarray, ...], float]:
     """The calibration's, the clock alignment's, the tracker's slow errors' and the platform log's noise
     shares of the std, each (N, n_angles) rad (calibration zero when not asked for (covs None), clock and
     log zero without a platform log), from one set of per-camera gains; and the slow errors' sigma_b
-    (px, reconstruct_bias) the share was made with."""
+    (px, reconstruct_bias) the share was made with. inter_frame (video predicting pictures from
+    earlier ones): the slow errors are at least SLOW_ERROR_PRIOR_PX, the codec's own being slow."""
     gains = camera_gains(h, x, A, cam_roles, sigma_px)
     pixel_covs = pixel_covariances(h, x, A, cam_roles, covs) if covs is not None else None
     H, G, C = stacked(gains, pixel_covs)
@@ -174,6 +177,9 @@ def _systematic_std(h: MarkerProjector, x, A, cam_roles: list[np.ndarray], sigma
     sigma_b = np.full(groups.max() + 1, SLOW_ERROR_PRIOR_PX) if measured is None else measured
     exact = C is None or not C.any()  # else the disagreement holds the calibrations' errors too (reconstruct_bias)
     added = sigma_b if exact else np.minimum(sigma_b, SLOW_ERROR_PRIOR_PX)
+    # an mp4v session's error exceeds the same setup's in PNG frames by 0.02 / 0.02 / 0.04 / 0.05 deg on
+    # every seed, correlated over the groups of pictures, which the disagreement leaves to the calibration
+    added = np.maximum(added, SLOW_ERROR_PRIOR_PX) if inter_frame else added
     n_angles = h.layout.n_angles
     std_slow = slow_error_std(G, added[groups])[:, :n_angles]
     std_calib = calibration_std_of(gains, pixel_covs, n_angles) if covs is not None else np.zeros_like(std_slow)

@@ -363,6 +363,21 @@ def test_calibration_std_covers_calibration_errors(tmp_path):
     assert np.all((ratio > 0.4) & (ratio < 2.5)), ratio  # 6 draws x 4 angles: a loose band
 
 
+def test_inter_frame_video_keeps_a_floor_of_slow_tracking_errors(tmp_path):
+    """A codec predicting pictures from earlier ones errs slowly (an mp4v session's error exceeded the
+    same setup's in PNG frames by 0.02-0.05 deg, correlated over its groups of pictures), and where the
+    calibrations are estimated the cameras' disagreement leaves it to them: with picture types in
+    tracks.csv the slow share is at least the one SLOW_ERROR_PRIOR_PX gives."""
+    session = make_session(tmp_path / "s")
+    cals = {name: with_stated_uncertainty(cal) for name, cal in two_cameras().items()}
+    tracks, _, _ = synth_tracks(session, cals, SynthConfig(duration_s=6.0, outlier_rate=0.0, seed=4))
+    slow = [c for c in COLUMNS if c.endswith("_std_slow_deg")]
+    plain = reconstruct(session, tracks, cals).angles[slow].median()
+    coded = reconstruct(session, tracks.assign(picture=np.where(tracks["frame"] % 12 == 0, "I", "P")),
+                        cals).angles[slow].median()
+    assert (plain < 0.5 * coded).all() and (coded > 0.002).all(), (plain, coded)
+
+
 def test_a_calibration_file_without_uncertainty_adds_none_and_says_so(tmp_path, caplog):
     """No invented numbers: a file stating no uncertainty (rms_px 0.2, no quality report) adds no
     calibration std and a warning names the camera; a stated pose std is used."""
