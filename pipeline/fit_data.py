@@ -99,6 +99,8 @@ def covered(data: FitData, platform_log: PlatformLog, offset: float, drift: floa
         counts = [np.sum(keep & (data.t > a) & (data.t < b)) for a, b in edges]
         a, b = edges[int(np.argmax(counts))]
         keep &= (data.t > a) & (data.t < b)
+        if not keep.any():
+            raise DataError(f"{platform_log.label()}: no measured angle outside the log's untrusted gaps to fit")
         log.warning("%s: the fit simulates only camera time %.3f to %.3f s, the longest stretch without an "
                     "untrusted gap in the log", platform_log.label(), data.t[keep][0], data.t[keep][-1])
     return FitData(data.t[keep], data.y[keep], data.w[keep])

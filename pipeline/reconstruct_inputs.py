@@ -221,7 +221,7 @@ class PlatformPose:
         return self.spline(np.clip(tp, self.log.t_s[0], self.log.t_s[-1]))
 
     def untrusted_spans(self) -> list[tuple[float, float]]:
-        """Camera-clock (start, end) of the untrusted gaps."""
+        """Camera-clock (start, end) of the untrusted gaps, with the spline's ringing beside them."""
         scale = 1.0 + self.drift_ppm * 1e-6
         ringing = SPLINE_RINGING_SAMPLES * self.log.median_interval_s()
         return [((gap.start - ringing - self.offset_s) / scale, (gap.end + ringing - self.offset_s) / scale)
@@ -229,11 +229,11 @@ class PlatformPose:
 
     def covers(self, t_camera: np.ndarray) -> np.ndarray:
         """(N,) bool: the camera time maps inside the log and outside its untrusted gaps."""
-        tp = platform_time(t_camera, self.offset_s, self.drift_ppm)
+        t = np.asarray(t_camera, float)
+        tp = platform_time(t, self.offset_s, self.drift_ppm)
         inside = (tp >= self.log.t_s[0]) & (tp <= self.log.t_s[-1])
-        ringing = SPLINE_RINGING_SAMPLES * self.log.median_interval_s()
-        for gap, _ in self.untrusted:
-            inside &= (tp <= gap.start - ringing) | (tp >= gap.end + ringing)
+        for start, end in self.untrusted_spans():
+            inside &= (t <= start) | (t >= end)
         return inside
 
     def suspension_rate(self, A_S: np.ndarray, t_camera: np.ndarray, h_s: float = 0.005) -> np.ndarray:
