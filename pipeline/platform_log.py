@@ -271,11 +271,12 @@ def filled_gaps(platform_log: PlatformLog) -> PlatformLog:
         gaps.append(LogGap(float(t0), float(t1), tuple(float(trials[k, c]) for c, k in enumerate(best))))
     longest = max(gaps, key=lambda g: g.end - g.start)
     worst = max(max(g.fill_error[:3]) for g in gaps)
+    tried = (f"tried on the measured log beside them, it strays {np.degrees(worst):.3g} deg rms at most"
+             if np.isfinite(worst) else "too near the log's ends to be tried on the measured log beside them")
     warn_once(log, ("log gaps", platform_log.label(), tuple(gaps)),  # every stage reads the log: said once
               "%s: %d gap(s) in the log, %.3f s in all (longest %.3f s from t_s %.3f): filled by a cubic through "
-              "the log on either side (tried on the measured log beside them, it strays %.3g deg rms at most); "
-              "the alignment leaves them out", platform_log.label(), len(gaps),
-              sum(g.end - g.start for g in gaps), longest.end - longest.start, longest.start, np.degrees(worst))
+              "the log on either side (%s); the alignment leaves them out", platform_log.label(), len(gaps),
+              sum(g.end - g.start for g in gaps), longest.end - longest.start, longest.start, tried)
     order = np.argsort(np.concatenate(times), kind="stable")
     filled = np.concatenate(values)[order]
     return PlatformLog(np.concatenate(times)[order], *filled.T, path=platform_log.path, gaps=tuple(gaps))
