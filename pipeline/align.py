@@ -22,7 +22,8 @@ from scipy.optimize import least_squares
 
 from calibration.io import CameraCalibration
 from pipeline.align_coarse import MIN_COVER, Coarse, coarse_offset
-from pipeline.codec_lag import has_picture_types, lags_to_take_out, on_intra_timing, picture_types
+from pipeline.codec_lag import (has_picture_types, lags_to_take_out, mixes_intra_and_predicted, on_intra_timing,
+                                picture_types)
 from pipeline.errors import StageError
 from pipeline.model.geometry import ship_to_world
 from pipeline.platform_log import PlatformLog, check_coverage, platform_time
@@ -104,7 +105,7 @@ def estimate_alignment(session, tracks: pd.DataFrame, calibrations: dict[str, Ca
     on_intra = _on_intra_timing(platform_tracks, predicted)  # inter-frame video: pivot lag of predicted pictures
     if on_intra is not None:
         result, _ = _refine(on_intra, platform_log, coarse, cfg.drift_ppm)
-    if any(has_picture_types(pd.DataFrame({"picture": tr.picture})) for tr in platform_tracks):
+    if any(mixes_intra_and_predicted(tr.picture) for tr in platform_tracks):
         result = _with_intra_lag(result)
     result.extra.update(covers=covered == span, covered_s=list(covered))
     log.info("alignment: offset %.4f +- %.4f s, drift %.1f +- %.1f ppm, quality %.2f", result.offset_s,

@@ -58,9 +58,12 @@ class PictureLag:
 
 def has_picture_types(rows: pd.DataFrame) -> bool:
     """True when the rows carry intra and predicted picture types (tracks.csv column ``picture``)."""
-    if "picture" not in rows.columns:
-        return False
-    kinds = set(picture_types(rows))
+    return "picture" in rows.columns and mixes_intra_and_predicted(picture_types(rows))
+
+
+def mixes_intra_and_predicted(pictures: np.ndarray) -> bool:
+    """True when the picture types (R,) str hold intra and predicted pictures: inter-frame video."""
+    kinds = set(pictures.tolist())
     return INTRA in kinds and bool(kinds - {INTRA, ""})
 
 

@@ -127,7 +127,8 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
     # from the filter's start
     q_angle, c = tune_noise(setup, Q_PIVOT, first.event + n_tune, first.event + min(BURN_IN_EVENTS, n_tune // 3))
     setup.sigma_px = setup.sigma_px * np.sqrt(c)
-    if has_picture_types(rows):  # inter-frame video: put the predicted pictures on the intra ones' timing
+    inter_frame = has_picture_types(rows)
+    if inter_frame:  # inter-frame video: put the predicted pictures on the intra ones' timing
         timeline, lags, run, (xs, Ps) = _on_intra_timing(setup, timeline, rows, (q_angle * c, Q_PIVOT * c),
                                                          tracks["t_s"].to_numpy(float), session, cameras)
     else:
@@ -157,7 +158,7 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
         log_noise = (noise, correlated_s / session.frame_interval_s, state_std[:, layout.angles])
     std_parts, info["slow_error_px"] = _systematic_std(h, xs[e], A_nom[e], cam_roles, setup.sigma_px, covs, pose,
                                                        A_S, timeline.grid_t, alignment, slow, log_noise,
-                                                       has_picture_types(rows))
+                                                       inter_frame)
     return _results(timeline, xs, state_std, std_parts, A_nom, layout, session, has_payload, pose, info)
 
 
