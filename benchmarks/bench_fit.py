@@ -61,7 +61,12 @@ def main() -> None:
     ap.add_argument("--baseline-nfev", type=int, default=0, help="also run a real baseline fit capped at N evaluations")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
-    folder = Path(tempfile.mkdtemp(prefix="bench_fit_"))
+    with tempfile.TemporaryDirectory(prefix="bench_fit_") as folder:  # the sessions are scratch: removed after
+        _bench(args, Path(folder))
+
+
+def _bench(args: argparse.Namespace, folder: Path) -> None:
+    """The fast fit against the baseline (or the log-driven fit) on sessions written under folder."""
     truth_s = synth.write_session(folder / "truth", synth.ANTISWING_TOML.format(k_l=0.5, c1=2.0, p1=2.0, c2=0.5))
     guess_s = synth.write_session(folder / "guess", synth.ANTISWING_TOML.format(k_l=0.3, c1=1.0, p1=2.0, c2=0.3) + FREE)
     truth = params_from_session(truth_s)
