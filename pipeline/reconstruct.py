@@ -35,19 +35,25 @@ from pipeline.ukf_model import ROLES, MarkerProjector, StateLayout, initial_angl
 log = logging.getLogger(__name__)
 
 ANGLE_COLUMNS = [f"{a}_deg" for a in ANGLES]
-STD_COLUMNS = [f"{a}_std_deg" for a in ANGLES]  # total: the smoother's std and the four shares below, in quadrature
+STD_COLUMNS = [f"{a}_std_deg" for a in ANGLES]  # total: the smoother's std and the five shares below, in quadrature
 FILTER_STD_COLUMNS = [f"{a}_std_filter_deg" for a in ANGLES]  # extension: the smoother's own std
 CALIB_STD_COLUMNS = [f"{a}_std_calib_deg" for a in ANGLES]  # extension: the calibration's share
 TIMING_STD_COLUMNS = [f"{a}_std_timing_deg" for a in ANGLES]  # extension: the clock alignment's share
 SLOW_STD_COLUMNS = [f"{a}_std_slow_deg" for a in ANGLES]  # extension: the tracker's slow errors' share
 LOG_STD_COLUMNS = [f"{a}_std_log_deg" for a in ANGLES]  # extension: the platform log's noise share
-PART_STD_COLUMNS = (CALIB_STD_COLUMNS, TIMING_STD_COLUMNS, SLOW_STD_COLUMNS, LOG_STD_COLUMNS)  # _systematic_std's order
+CODEC_STD_COLUMNS = [f"{a}_std_codec_deg" for a in ANGLES]  # extension: inter-frame video's correlated errors
+PART_STD_COLUMNS = (CALIB_STD_COLUMNS, TIMING_STD_COLUMNS, SLOW_STD_COLUMNS, LOG_STD_COLUMNS,
+                    CODEC_STD_COLUMNS)  # _systematic_std's order, then the codec's
 CONTRACT_COLUMNS = ["t_s", *ANGLE_COLUMNS, *STD_COLUMNS, "status"]
 COLUMNS = [*CONTRACT_COLUMNS, *FILTER_STD_COLUMNS, *(c for part in PART_STD_COLUMNS for c in part)]
 
 Q_PIVOT = 0.05  # m^2/s^3, white acceleration of A: sea-state 6 roll moves a 2.2 m boom tip by ~0.3 m²/s² rms
 TUNE_EVENTS = 200  # events used to tune the noise (about 3 s of two cameras)
 BURN_IN_EVENTS = 30  # events after the start left out of the likelihood (initial transient)
+# An inter-frame codec's pixel errors stay correlated over a few pictures, which the smoother's white-noise
+# std counts as fresh: on paired PNG / mp4v renders its angle error was this many times that std (rms of
+# 24 seed-angles, 0.81-1.79: benchmarks/diag_codec_error.py, docs/reconstruction.md)
+CODEC_ERROR_OVER_FILTER_STD = 1.24
 POORLY_SEEN_DEG = 0.25  # an angle whose rms std exceeds this is named in a warning (_warn_poorly_seen)
 P0_ANGLE_STD = np.radians([2.0, 60.0, 600.0])  # prior std of the angles (rad), rates, accelerations
 P0_PIVOT_STD = (0.3, 0.2, 1.0)  # and of dA (m; the platform can move A by tens of cm), its rate (m/s), acceleration (m/s^2)
@@ -159,6 +165,8 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
     std_parts, info["slow_error_px"] = _systematic_std(h, xs[e], A_nom[e], cam_roles, setup.sigma_px, covs, pose,
                                                        A_S, timeline.grid_t, alignment, slow, log_noise,
                                                        inter_frame)
+    codec = np.sqrt(CODEC_ERROR_OVER_FILTER_STD**2 - 1.0) if inter_frame else 0.0  # the excess over the smoother's
+    std_parts = (*std_parts, codec * state_std[:, layout.angles])
     return _results(timeline, xs, state_std, std_parts, A_nom, layout, session, has_payload, pose, info)
 
 

@@ -10,7 +10,8 @@ import pandas as pd
 import pytest
 
 from pipeline.platform_log import read_platform_log
-from pipeline.reconstruct import COLUMNS, reconstruct
+from pipeline.reconstruct import (CODEC_ERROR_OVER_FILTER_STD, CODEC_STD_COLUMNS, COLUMNS, FILTER_STD_COLUMNS,
+                                  PART_STD_COLUMNS, SLOW_STD_COLUMNS, STD_COLUMNS, reconstruct)
 from pipeline.reconstruct_std import perturbed_calibration
 from reconstruct_fixtures import (FRONT, HOOK_REST, LEVEL, OBLIQUE, SIDE, SynthConfig, angle_errors, look_at_camera, make_session,
                                   platform_log_frame, suspension_truth, synth_tracks, with_stated_uncertainty)
@@ -363,19 +364,25 @@ def test_calibration_std_covers_calibration_errors(tmp_path):
     assert np.all((ratio > 0.4) & (ratio < 2.5)), ratio  # 6 draws x 4 angles: a loose band
 
 
-def test_inter_frame_video_keeps_a_floor_of_slow_tracking_errors(tmp_path):
+def test_inter_frame_video_adds_its_slow_and_correlated_errors(tmp_path):
     """A codec predicting pictures from earlier ones errs slowly (an mp4v session's error exceeded the
-    same setup's in PNG frames by 0.02-0.05 deg, correlated over its groups of pictures), and where the
-    calibrations are estimated the cameras' disagreement leaves it to them: with picture types in
-    tracks.csv the slow share is at least the one SLOW_ERROR_PRIOR_PX gives."""
+    same setup's in PNG frames by 0.02-0.05 deg), and where the calibrations are estimated the cameras'
+    disagreement leaves that to them: with picture types in tracks.csv the slow share is at least the
+    one SLOW_ERROR_PRIOR_PX gives. Its errors are also correlated over a few pictures, which the
+    smoother's white-noise std under-counts: the codec share makes the two CODEC_ERROR_OVER_FILTER_STD
+    times the smoother's std, in quadrature, and it is zero for lossless frames."""
     session = make_session(tmp_path / "s")
     cals = {name: with_stated_uncertainty(cal) for name, cal in two_cameras().items()}
     tracks, _, _ = synth_tracks(session, cals, SynthConfig(duration_s=6.0, outlier_rate=0.0, seed=4))
-    slow = [c for c in COLUMNS if c.endswith("_std_slow_deg")]
-    plain = reconstruct(session, tracks, cals).angles[slow].median()
-    coded = reconstruct(session, tracks.assign(picture=np.where(tracks["frame"] % 12 == 0, "I", "P")),
-                        cals).angles[slow].median()
-    assert (plain < 0.5 * coded).all() and (coded > 0.002).all(), (plain, coded)
+    slow, codec = SLOW_STD_COLUMNS, CODEC_STD_COLUMNS
+    plain = reconstruct(session, tracks, cals).angles
+    coded = reconstruct(session, tracks.assign(picture=np.where(tracks["frame"] % 12 == 0, "I", "P")), cals).angles
+    assert (plain[slow].median() < 0.5 * coded[slow].median()).all() and (coded[slow].median() > 0.002).all()
+    assert (plain[codec].to_numpy() == 0).all()
+    filt = coded[FILTER_STD_COLUMNS].to_numpy()
+    assert np.allclose(np.hypot(filt, coded[codec].to_numpy()), CODEC_ERROR_OVER_FILTER_STD * filt, equal_nan=True)
+    shares = [coded[FILTER_STD_COLUMNS].to_numpy() ** 2] + [coded[part].to_numpy() ** 2 for part in PART_STD_COLUMNS]
+    assert np.allclose(np.sqrt(sum(shares)), coded[STD_COLUMNS].to_numpy(), equal_nan=True)  # all in the total
 
 
 def test_a_calibration_file_without_uncertainty_adds_none_and_says_so(tmp_path, caplog):
