@@ -33,6 +33,7 @@ log = logging.getLogger(__name__)
 MIN_SAMPLES = 20  # status-ok samples a track needs to take part
 MIN_R2 = 0.5  # share of the tracked pixel motion the logged motion must explain
 CLUSTER_S = 0.2  # s, residuals this close in time share log noise: one cluster of the covariance
+HAC_S = 1.0  # s, the clusters' scores correlate over this (the tracker's slow errors: reconstruct_bias.WINDOW_S)
 GAP_MARGIN_S = 0.05  # s, samples this close to a gap of the log are left out too (the coarse clock's error)
 # s, the offset's std floor with inter-frame video: the intra pictures' own lag, which no picture in the
 # video shows (the predicted pictures' lag relative to them is taken out: _on_intra_timing)
@@ -304,11 +305,16 @@ def _refine(tracks: list[_Track], platform_log: PlatformLog, coarse: Coarse,
 
 
 def _cluster_covariance(model: _PixelModel, x: np.ndarray, fun: np.ndarray, f_scale: float) -> np.ndarray:
-    """Sandwich covariance of x with the samples of one camera time as a cluster, (p, p).
+    """Sandwich covariance of x with the samples of one camera time as a cluster, (p, p), the clusters'
+    scores correlated over HAC_S (Bartlett weights, Newey-West).
 
     The log's own noise moves every marker seen at one instant together, so those
     residuals are not independent; the plain (J^T J)^-1 s^2 then claims several times too
-    small an error. Robust (soft_l1) weights w = rho'(z) enter both bread and meat.
+    small an error. A tracked centre also errs slowly (an inter-frame codec's errors stay
+    correlated for a few pictures, the tracker's for a second: docs/reconstruction.md), so
+    neighbouring clusters are not independent either: on four 12 s sea5 mp4v seeds the drift's
+    errors were 1.4 of its clusters-only std (z -1.8, +0.3, -3.0, -0.3). Robust (soft_l1) weights
+    w = rho'(z) enter both bread and meat.
     """
     J = model.jacobian(x)
     w = 1.0 / np.sqrt(1.0 + (fun / f_scale) ** 2)
@@ -318,7 +324,17 @@ def _cluster_covariance(model: _PixelModel, x: np.ndarray, fun: np.ndarray, f_sc
     scores = np.zeros((cluster.max() + 1, x.size))
     np.add.at(scores, cluster, (w * fun)[:, None] * J)
     n_c = scores.shape[0]
-    return bread @ (scores.T @ scores) @ bread * n_c / max(n_c - x.size, 1)
+    clusters = scores.T @ scores
+    meat = clusters.copy()
+    lags = int(round(HAC_S / CLUSTER_S))
+    for lag in range(1, min(lags, n_c - 1) + 1):
+        cross = scores[lag:].T @ scores[:-lag]
+        meat += (1.0 - lag / (lags + 1.0)) * (cross + cross.T)
+    cov, independent = (bread @ m @ bread * n_c / max(n_c - x.size, 1) for m in (meat, clusters))
+    # an oscillating motion's scores alternate in sign, and the Bartlett sum then shrinks the std below the
+    # clusters' own: the std is never taken below that (the correlations stay the HAC's)
+    scale = np.sqrt(np.maximum(np.diag(independent), np.diag(cov)) / np.maximum(np.diag(cov), 1e-300))
+    return cov * np.outer(scale, scale)
 
 
 def _explained(model: _PixelModel, resid: np.ndarray) -> tuple[float, np.ndarray]:

@@ -150,3 +150,27 @@ def test_a_log_starting_late_is_a_coverage_error_at_the_true_offset(tmp_path):
     with pytest.raises(DataError, match=r"does not cover camera time \[0\.000, 6\.0\d\d\] s \(offset 3\.2[12]\d s.*"
                                          r"covered 80 %"):
         estimate_alignment(session, tracks, {"cam0": synth.camera()}, plog)
+
+
+def test_slow_tracking_errors_widen_the_clock_std(tmp_path):
+    """A tracked centre errs slowly too (the tracker's shading, a codec's groups of pictures): errors
+    correlated over a second are not averaged by clusters of 0.2 s, and the drift's std claimed
+    2.5-2.8x too little over 16 draws of 20 s with 0.1 px of such error (z rms; 1.7 with the scores'
+    correlation over HAC_S counted)."""
+    session, _, plog = _setup(tmp_path, duration_s=20.0)
+    t_cam = np.arange(0.0, 20.0, synth.FRAME_S)
+    keep = np.exp(-synth.FRAME_S / 0.5)  # AR(1) with a 0.5 s time constant, 0.1 px stationary std
+    z = []
+    for seed in range(16):
+        tracks = synth.platform_tracks(t_cam, OFFSET_S, DRIFT_PPM, noise_px=0.05, seed=seed)
+        rng = np.random.default_rng(100 + seed)
+        for rows in tracks.groupby("marker").groups.values():
+            kicks = rng.normal(0.0, 0.1 * np.sqrt(1 - keep**2), (len(rows), 2))
+            kicks[0] = rng.normal(0.0, 0.1, 2)
+            slow = np.zeros_like(kicks)
+            for k in range(len(rows)):
+                slow[k] = keep * slow[k - 1] + kicks[k] if k else kicks[0]
+            tracks.loc[rows, ["u_px", "v_px"]] += slow
+        result = estimate_alignment(session, tracks, {"cam0": synth.camera()}, plog)
+        z.append((result.drift_ppm - DRIFT_PPM) / result.drift_std_ppm)
+    assert np.sqrt(np.mean(np.square(z))) < 2.1
