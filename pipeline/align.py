@@ -313,8 +313,8 @@ def _cluster_covariance(model: _PixelModel, x: np.ndarray, fun: np.ndarray, f_sc
     small an error. A tracked centre also errs slowly (an inter-frame codec's errors stay
     correlated for a few pictures, the tracker's for a second: docs/reconstruction.md), so
     neighbouring clusters are not independent either: on four 12 s sea5 mp4v seeds the drift's
-    errors were 1.4 of its clusters-only std (z -1.8, +0.3, -3.0, -0.3). Robust (soft_l1) weights
-    w = rho'(z) enter both bread and meat.
+    errors were 1.75 times its clusters-only std in rms (z -1.8, +0.3, -3.0, -0.3; now 1.17).
+    Robust (soft_l1) weights w = rho'(z) enter both bread and meat.
     """
     J = model.jacobian(x)
     w = 1.0 / np.sqrt(1.0 + (fun / f_scale) ** 2)
