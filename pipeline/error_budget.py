@@ -21,6 +21,7 @@ import pandas as pd
 from pipeline.error_budget_twin import Twin, add_pixel_noise, exact_tracks, render_twin
 from pipeline.errors import StageError
 from pipeline.frames import frame_index, open_frames
+from pipeline.log_once import demoted
 from pipeline.platform_log import read_platform_log
 from pipeline.reconstruct import reconstruct
 from pipeline.reconstruct_inputs import measurement_rows, nominal_k, pixel_noise_guess
@@ -40,10 +41,21 @@ MIN_TWIN_S = 2.0
 MEDIAN_CHI2_1 = 0.4549  # median of a chi-square with one degree of freedom
 
 
+# the stages a twin runs again: their warnings are the twin's (or were the session's, said already)
+TWIN_LOGGERS = ("pipeline.reconstruct", "pipeline.reconstruct_inputs", "pipeline.reconstruct_std",
+                "pipeline.codec_lag", "pipeline.ukf_filter", "pipeline.track", "pipeline.frames", "pipeline.platform_log")
+
+
 def estimate_error_budget(session: Session, results_dir: Path, *, twin_duration_s: float = 6.0,
                           calibration_draws: int = 8, seed: int = 0, work_dir: Path | None = None) -> dict:
     """The error_budget.json content for the artifacts in results_dir (see module docstring)."""
-    res = load_results(Path(results_dir), session)
+    with demoted("error budget twin: ", TWIN_LOGGERS):
+        return _budget(session, Path(results_dir), twin_duration_s, calibration_draws, seed, work_dir)
+
+
+def _budget(session: Session, results_dir: Path, twin_duration_s: float, calibration_draws: int, seed: int,
+            work_dir: Path | None) -> dict:
+    res = load_results(results_dir, session)
     twin, window = build_twin(session, res, twin_duration_s)
     plog = read_platform_log(session.platform.log) if session.platform.log and session.platform.log.exists() else None
     def run(s, tracks, cals=None):

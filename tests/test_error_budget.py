@@ -163,3 +163,29 @@ def test_calibration_term_covers_the_whole_record():
     assert term["theta1"] == pytest.approx(np.sqrt(0.2 * 0.02**2 + 0.8 * 0.08**2), rel=0.01)
     assert "psi1" not in term  # a column without numbers (a single pendulum's payload) gives no term
     assert record_std_rms(angles[["t_s"]], "calib") == {}  # another tool's angles.csv: the Monte Carlo is used
+
+
+def test_the_twins_warnings_are_named_as_the_twins(synthetic_run, monkeypatch, caplog):
+    """A twin re-runs the session's stages on its own renders: what they warn of read as the session's
+    (sweeps 6-7: 'reconstruct: ...' lines after the session's own reconstruction had passed). They are
+    logged at INFO, named as the twin's; the session's own stages keep their warnings."""
+    import logging
+
+    import pipeline.error_budget as budget_module
+
+    real = budget_module.reconstruct
+
+    def warns(*args, **kwargs):
+        logging.getLogger("pipeline.reconstruct").warning("reconstruct: the cameras barely see psi1")
+        return real(*args, **kwargs)
+
+    session, _, results, _ = synthetic_run
+    monkeypatch.setattr(budget_module, "reconstruct", warns)
+    with caplog.at_level(logging.INFO):
+        estimate_error_budget(session, results, twin_duration_s=2.0, calibration_draws=1, seed=5)
+    said = [r for r in caplog.records if "barely see" in r.getMessage()]
+    assert said and all(r.levelno == logging.INFO for r in said)
+    assert all(r.getMessage().startswith("error budget twin: reconstruct:") for r in said)
+    with caplog.at_level(logging.INFO):
+        logging.getLogger("pipeline.reconstruct").warning("reconstruct: after the budget")
+    assert caplog.records[-1].levelno == logging.WARNING and caplog.records[-1].getMessage() == "reconstruct: after the budget"
