@@ -43,7 +43,7 @@ SLOW_STD_COLUMNS = [f"{a}_std_slow_deg" for a in ANGLES]  # extension: the track
 LOG_STD_COLUMNS = [f"{a}_std_log_deg" for a in ANGLES]  # extension: the platform log's noise share
 CODEC_STD_COLUMNS = [f"{a}_std_codec_deg" for a in ANGLES]  # extension: inter-frame video's correlated errors
 PART_STD_COLUMNS = (CALIB_STD_COLUMNS, TIMING_STD_COLUMNS, SLOW_STD_COLUMNS, LOG_STD_COLUMNS,
-                    CODEC_STD_COLUMNS)  # _systematic_std's order, then the codec's
+                    CODEC_STD_COLUMNS)  # _systematic_std's order
 CONTRACT_COLUMNS = ["t_s", *ANGLE_COLUMNS, *STD_COLUMNS, "status"]
 COLUMNS = [*CONTRACT_COLUMNS, *FILTER_STD_COLUMNS, *(c for part in PART_STD_COLUMNS for c in part)]
 
@@ -159,25 +159,24 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
     slow = slow_residuals(h, xs, A_nom, timeline, tracks_order, session.frame_interval_s)
     state_std = np.sqrt(np.einsum("nii->ni", Ps[e]))  # (N, n) the smoother's std on the grid
     log_noise = None
-    if pose:  # the log's noise (6,) and the frames over which it stays correlated; the smoother's own std
+    if pose:  # the log's noise (6,) and the frames over which it stays correlated
         noise, correlated_s = platform_log.noise_as_camera_sees_it(session.frame_interval_s)
-        log_noise = (noise, correlated_s / session.frame_interval_s, state_std[:, layout.angles])
+        log_noise = (noise, correlated_s / session.frame_interval_s)
     std_parts, info["slow_error_px"] = _systematic_std(h, xs[e], A_nom[e], cam_roles, setup.sigma_px, covs, pose,
                                                        A_S, timeline.grid_t, alignment, slow, log_noise,
-                                                       inter_frame)
-    codec = np.sqrt(CODEC_ERROR_OVER_FILTER_STD**2 - 1.0) if inter_frame else 0.0  # the excess over the smoother's
-    std_parts = (*std_parts, codec * state_std[:, layout.angles])
+                                                       inter_frame, state_std[:, layout.angles])
     return _results(timeline, xs, state_std, std_parts, A_nom, layout, session, has_payload, pose, info)
 
 
 def _systematic_std(h: MarkerProjector, x, A, cam_roles: list[np.ndarray], sigma_px, covs, pose, A_S, t, alignment,
-                    slow: tuple[np.ndarray, np.ndarray], log_noise,
-                    inter_frame: bool) -> tuple[tuple[np.ndarray, ...], float]:
-    """The calibration's, the clock alignment's, the tracker's slow errors' and the platform log's noise
-    shares of the std, each (N, n_angles) rad (calibration zero when not asked for (covs None), clock and
-    log zero without a platform log), from one set of per-camera gains; and the slow errors' sigma_b
-    (px, reconstruct_bias) the share was made with. inter_frame (video predicting pictures from
-    earlier ones): the slow errors are at least SLOW_ERROR_PRIOR_PX, the codec's own being slow."""
+                    slow: tuple[np.ndarray, np.ndarray], log_noise, inter_frame: bool,
+                    filter_std: np.ndarray) -> tuple[tuple[np.ndarray, ...], float]:
+    """The calibration's, the clock alignment's, the tracker's slow errors', the platform log's noise and
+    the codec's shares of the std (PART_STD_COLUMNS' order), each (N, n_angles) rad (calibration zero when
+    not asked for (covs None), clock and log zero without a platform log, codec zero without inter_frame),
+    from one set of per-camera gains; and the slow errors' sigma_b (px, reconstruct_bias) the share was made
+    with. inter_frame (video predicting pictures from earlier ones): the slow errors are at least SLOW_ERROR_PRIOR_PX,
+    and std_codec = sqrt(CODEC_ERROR_OVER_FILTER_STD^2 - 1) filter_std (N, n_angles), the smoother's own std."""
     gains = camera_gains(h, x, A, cam_roles, sigma_px)
     pixel_covs = pixel_covariances(h, x, A, cam_roles, covs) if covs is not None else None
     H, G, C = stacked(gains, pixel_covs)
@@ -195,18 +194,19 @@ def _systematic_std(h: MarkerProjector, x, A, cam_roles: list[np.ndarray], sigma
     std_timing, std_log = np.zeros_like(std_slow), np.zeros_like(std_slow)
     if pose:
         std_timing = timing_std(h, x, A, pose.suspension_rate(A_S, t), cam_roles, gains, clock_std(alignment, t))
-        noise, frames, filter_std = log_noise
+        noise, frames = log_noise
         std_log = log_noise_std(h, x, A, pose.suspension_sensitivity(A_S, t), cam_roles, gains, noise,
                                 smoother_averaging(gains, sigma_px, filter_std, frames))
+    std_codec = filter_std * (np.sqrt(CODEC_ERROR_OVER_FILTER_STD**2 - 1.0) if inter_frame else 0.0)
     rms = {name: np.round(np.degrees(np.sqrt(np.mean(s**2, 0))), 4)
            for name, s in (("calibration", std_calib), ("clock alignment", std_timing), ("slow tracking", std_slow),
-                           ("log noise", std_log))}
+                           ("log noise", std_log), ("codec", std_codec))}
     pivot = f", the pivot's {sigma_b[1]:.3f} px" if len(sigma_b) > 1 else ""
     log.info("reconstruct: std (rms, deg) of the %s; slow tracking errors %.3f px%s (%s; %s)",
              "; ".join(f"{k} {v}" for k, v in rms.items()), sigma_b[0], pivot,
              "assumed: one camera cannot disagree" if measured is None else "the cameras' disagreement",
              "added: exact calibrations" if exact else f"{added[0]:.3f} px added: the rest is the calibrations' own")
-    return (std_calib, std_timing, std_slow, std_log), float(added[0])
+    return (std_calib, std_timing, std_slow, std_log, std_codec), float(added[0])
 
 
 LAG_PASSES = 3  # filter passes at most to measure and take out the picture lags
