@@ -40,7 +40,8 @@ from pipeline.platform_log import read_platform_log  # noqa: E402
 from pipeline.model.reference import simulate_reference  # noqa: E402
 
 # psi1's damping is fixed (at the truth): next to the device's k_l it is not identifiable (docs/fit.md)
-FREE = '\n[fit]\nfree = ["k_l", "rig.damping.theta1_n_m_s", "rig.damping.theta2_n_m_s", "rig.damping.psi2_n_m_s", ' \
+# the initial angles are stated (the truth's): the fit frees the rates only
+FREE = '\n[simulation]\ninitial_deg = [10.0, 10.0, 10.0, 10.0]\n[fit]\nfree = ["k_l", "rig.damping.theta1_n_m_s", "rig.damping.theta2_n_m_s", "rig.damping.psi2_n_m_s", ' \
        '"simulation.initial_rate_deg_s.theta1", "simulation.initial_rate_deg_s.psi1", ' \
        '"simulation.initial_rate_deg_s.theta2", "simulation.initial_rate_deg_s.psi2"]\n'
 

@@ -35,6 +35,14 @@ def camera(name: str = "cam0", centre=(3.0, -3.0, 2.0), target=(0.8, 0.0, 1.4)) 
                              cv2.Rodrigues(R)[0].ravel(), -R @ centre, 0.2)
 
 
+PAYLOAD_MARKER = """[[marker]]
+name = "payload"
+role = "payload"
+bgr = [200, 60, 40]
+radius_m = 0.04
+"""
+
+
 def write_session(folder: Path, extra_toml: str = "", double: bool = True) -> object:
     """session.toml + calib/cam0.json in ``folder``; returns the loaded Session."""
     folder.mkdir(parents=True, exist_ok=True)
@@ -81,7 +89,7 @@ def write_session(folder: Path, extra_toml: str = "", double: bool = True) -> ob
         appearance = "bright"
         position_m = [0.8, -0.6, 0.05]
         radius_m = 0.02
-        """) + textwrap.dedent(extra_toml)
+        """) + (PAYLOAD_MARKER if double else "") + textwrap.dedent(extra_toml)
     (folder / "session.toml").write_text(text)
     return load_session(folder)
 
