@@ -39,7 +39,7 @@ MARGIN_S = 2.0  # log kept around the window: the smoother's end effects stay ou
 INTERP_LAM = 0.0  # log_motion's smoothing of the already smooth block means: none (interpolation)
 SNR_MIN = 10.0  # periodogram power over the noise's that counts as motion
 HALF_OVER_TOP = 4.0  # the smoother's half-amplitude frequency over the motion band's top
-KEEP_AT_TOP = 0.995  # a block keeps this share of the amplitude at the motion band's top (block_length)
+KEEP_AT_TOP = 0.995  # a plain box keeps this share of the amplitude at the motion band's top (block_length)
 WELCH_SEGMENT = 128  # samples per Welch segment (12.8 s of 0.1 s blocks: 0.08 Hz resolution)
 MAX_S = 1e11  # the strongest smoothing (dimensionless): a line, still well conditioned
 
@@ -69,15 +69,17 @@ def excitation_motion(platform_log: PlatformLog, offset_s: float, drift_ppm: flo
 
 
 def block_length(platform_log: PlatformLog, sigmas: dict[str, float]) -> float:
-    """The block length (s): BLOCK_S, or shorter so that a box keeps KEEP_AT_TOP of the amplitude at
-    the highest motion-band top among the channels (:func:`band_top` on BLOCK_S blocks), rounded
-    down to whole sample intervals.
+    """The block length (s): BLOCK_S, or shorter so that a plain box would keep KEEP_AT_TOP of the
+    amplitude at the highest motion-band top among the channels (:func:`band_top` on plain BLOCK_S box
+    means, whose noise is white), rounded down to whole sample intervals. The curvature correction
+    (block_means) then takes the box's loss down to about 1e-4, and the knots stay dense enough for
+    the spline's acceleration (0.06 s knots lost 0.1 % of a 1 Hz roll's acceleration, 0.03 s none).
 
     A ship's motion (periods of 6-15 s) keeps BLOCK_S; a platform driven near the pendulums' own
     periods (0.9-1.3 s, the paper's resonance case) lost 2 % of its amplitude in 0.1 s boxes, and the
     fit paid in damping (z down to -11) and K_l (z +5.9) (sweep 7, docs/fit.md).
     """
-    blocks, counts = block_means(platform_log, BLOCK_S)
+    blocks, counts = block_means(platform_log, BLOCK_S, unbiased=False)
     dt = float(np.median(np.diff(blocks.t_s)))
     tops = [band_top(getattr(blocks, name), sigmas[name] / np.sqrt(counts), dt) for name in CHANNELS]
     top = max((f for f in tops if f is not None), default=0.0)
@@ -89,9 +91,14 @@ def block_length(platform_log: PlatformLog, sigmas: dict[str, float]) -> float:
     return float(max(step, step * np.floor(longest / step + 1e-9)))
 
 
-def block_means(platform_log: PlatformLog, block_s: float) -> tuple[PlatformLog, np.ndarray]:
+def block_means(platform_log: PlatformLog, block_s: float, unbiased: bool = True) -> tuple[PlatformLog, np.ndarray]:
     """Each block's (block_s long) samples reduced to its value at the block's centre: a least-squares
-    line through them read there (the centre of a regular block's samples).
+    line through them read there (the centre of a regular block's samples), less (unbiased) the
+    curvature's share of it: a box average stands (B^2 / 24) f'' above the curve f (1.6 % under a
+    1 Hz sinusoid in 0.1 s blocks, and at the pendulums' resonance the fit answers a 0.2 % loss in
+    the drive with psi2's damping 9 % low). The curvature comes from the block values' divided
+    differences, so the correction is a three-point sharpening; after it a box keeps
+    1 - 0.075 (pi f B)^4 of an amplitude at f.
 
     Returns the log of those values and the number of samples in each block (K,). A log sampled
     slower than two samples per block is returned as it is (counts of 1). Why centres and not
@@ -115,7 +122,21 @@ def block_means(platform_log: PlatformLog, block_s: float) -> tuple[PlatformLog,
     times = np.where(alone, mean(t), t[0] + block_s * (numbers + 0.5) - 0.5 * platform_log.median_interval_s())
     slope = lambda x: mean(dt * x) / np.where(alone, 1.0, spread)  # noqa: E731
     value = lambda x: mean(x) + slope(x) * (times - mean(t))  # noqa: E731
-    return PlatformLog(times, *(value(getattr(platform_log, c)) for c in CHANNELS), path=platform_log.path), n
+    # the line through a curve's samples, read at the centre, stands curvature * weight above the curve
+    delta = mean(t) - times
+    weight = np.where(alone, 0.0, 0.5 * (spread - delta**2 - delta * mean(dt**3) / np.where(alone, 1.0, spread)))
+    corrected = (lambda x: x - weight * _curvature(times, x)) if unbiased else (lambda x: x)  # noqa: E731
+    return PlatformLog(times, *(corrected(value(getattr(platform_log, c))) for c in CHANNELS),
+                       path=platform_log.path), n
+
+
+def _curvature(t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Second derivative (K,) of y (K,) at t (K,) by divided differences; the ends take their neighbour's."""
+    if t.size < 3:
+        return np.zeros(t.size)
+    slope = np.diff(y) / np.diff(t)
+    inner = 2.0 * np.diff(slope) / (t[2:] - t[:-2])
+    return np.r_[inner[0], inner, inner[-1]]
 
 
 def renoised(platform_log: PlatformLog, rng: np.random.Generator) -> PlatformLog:

@@ -45,6 +45,20 @@ def test_block_means_count_samples():
     assert slow.t_s.size == ones.size == 200 and np.all(ones == 1)
 
 
+@pytest.mark.parametrize("jitter", [0.0, 0.2])
+def test_block_values_are_the_curve_not_its_box_average(jitter):
+    """A block's line read at its centre is the box average of the curve, 1.6 % under a 1 Hz sinusoid
+    in 0.1 s blocks; at the resonance the fit answers a 0.2 % loss with psi2's damping 9 % low (fast
+    platform, true angles). Less the curvature times the samples' spread, the value is the curve's."""
+    t = np.sort(np.arange(0.0, 30.0, 0.005) + np.random.default_rng(4).uniform(-jitter, jitter, 6000) * 0.005)
+    noise_free = PlatformLog(t, *(np.radians(1.5) * np.sin(2 * np.pi * t) for _ in range(2)),
+                             *(np.zeros(t.size) for _ in range(4)))
+    blocks, _ = block_means(noise_free, 0.1)
+    inside = slice(1, -1)  # the ends' curvature is their neighbour's
+    error = blocks.roll[inside] - np.radians(1.5) * np.sin(2 * np.pi * blocks.t_s[inside])
+    assert np.max(np.abs(error)) < 1.5e-3 * np.radians(1.5)  # the box alone: 1.6e-2
+
+
 def test_excitation_acceleration_is_clean():
     """A's input to the model: the logged angles' acceleration. The former fixed 3 Hz spline
     left 27 % noise on this roll acceleration (0.01 deg at 200 Hz); now a few percent."""
@@ -72,10 +86,11 @@ def _fast_log(rate_hz: float = 200.0, jitter: float = 0.0, seed: int = 0):
     return PlatformLog(t, noisy[:, 0], noisy[:, 1], zero, zero, zero, zero), lambda x: -w**2 * pose(x)
 
 
-@pytest.mark.parametrize("keep, block, gain", [(0.995, (0.03, 0.05), (0.995, 1.005)), (0.0, (0.1, 0.1), (0.96, 0.99))])
+@pytest.mark.parametrize("keep, block, gain", [(0.995, (0.03, 0.05), (0.997, 1.003)), (0.0, (0.1, 0.1), (0.99, 1.0))])
 def test_blocks_shorten_where_the_platform_moves_at_the_pendulums_periods(monkeypatch, keep, block, gain):
-    """0.1 s boxes take 2-3 % off a 1 s roll's acceleration (sweep 7: damping z down to -11, K_l z +5.9);
-    blocks short enough to keep 99.5 % at the band's top keep it within 0.5 %. A sea keeps 0.1 s blocks."""
+    """0.1 s boxes took 2-3 % off a 1 s roll's acceleration (sweep 7: damping z down to -11, K_l z +5.9);
+    with their curvature correction they keep it within 1 %, and blocks short enough to keep 99.5 % at
+    the band's top (before the correction) within 0.3 %. A sea keeps 0.1 s blocks."""
     monkeypatch.setattr("pipeline.fit_motion.KEEP_AT_TOP", keep)
     plog, acceleration = _fast_log()
     motion, summary = excitation_motion(plog, offset_s=0.0, drift_ppm=0.0, t_start=3.0, t_end=27.0)
