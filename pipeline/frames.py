@@ -60,9 +60,16 @@ def _read_timestamps(path: Path) -> pd.DataFrame:
     for col in ("frame", "t_s"):
         if col not in ts.columns:
             raise DataError(f"{path}: missing column '{col}' (have: {', '.join(ts.columns)})")
-    ts = ts[["frame", "t_s"]]
-    if ts.isna().any().any() or not np.all(np.diff(ts["frame"].to_numpy()) > 0):
-        raise DataError(f"{path}: 'frame' must be increasing integers and 't_s' complete")
+    ts = ts[["frame", "t_s"]].copy()
+    for col in ("frame", "t_s"):  # a cell that is not a number, named by its line (the header is line 1)
+        number = pd.to_numeric(ts[col], errors="coerce")
+        bad = np.flatnonzero(number.isna().to_numpy())
+        if bad.size:
+            raw = ts[col].iloc[bad[0]]
+            raise DataError(f"{path}: line {bad[0] + 2}: '{col}' is " + ("empty" if pd.isna(raw) else f"{str(raw)!r}, not a number"))
+        ts[col] = number
+    if not np.all(ts["frame"] == np.round(ts["frame"])) or not np.all(np.diff(ts["frame"].to_numpy()) > 0):
+        raise DataError(f"{path}: 'frame' must be increasing integers")
     t = ts["t_s"].to_numpy(float)
     back = np.flatnonzero(np.diff(t) <= 0)
     if back.size:  # a clock that runs back or stands still: no frame order to trust

@@ -144,6 +144,15 @@ def test_unusable_sources_are_data_errors(tmp_path):
     bad.write_text("frame,time\n0,0\n")
     with pytest.raises(DataError, match="bad.csv: missing column 't_s'"):
         open_frames(Camera(name="c", source=cam.source, timestamps=bad), 0.1)
+    bad.write_text("frame,t_s\n0,0.0\n1,xx\n")  # another tool's placeholder: named by its line, not a crash
+    with pytest.raises(DataError, match="bad.csv: line 3: 't_s' is 'xx', not a number"):
+        open_frames(Camera(name="c", source=cam.source, timestamps=bad), 0.1)
+    bad.write_text("frame,t_s\n0,0.0\n1,\n")
+    with pytest.raises(DataError, match="bad.csv: line 3: 't_s' is empty"):
+        open_frames(Camera(name="c", source=cam.source, timestamps=bad), 0.1)
+    bad.write_text("frame,t_s\n0,0.0\n1.5,0.03\n")
+    with pytest.raises(DataError, match="bad.csv: 'frame' must be increasing integers"):
+        open_frames(Camera(name="c", source=cam.source, timestamps=bad), 0.1)
     bad.write_text("frame,t_s\n0,0.0\n1,0.06\n2,0.03\n")  # two frames' times swapped
     with pytest.raises(DataError, match="bad.csv: 't_s' must increase with 'frame': frame 2 at 0.03 s"):
         open_frames(Camera(name="c", source=cam.source, timestamps=bad), 0.1)
