@@ -201,7 +201,7 @@ def _other_basins(problem: Problem, res, platform_log: PlatformLog | None, count
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = np.nan_to_num(cov / np.outer(std, std))
     summary["minima"] = {"restarts": len(found) - 1, "costs": [float(m.cost) for m in minima],
-                         "weights": weights.tolist()}
+                         "weights": weights.tolist(), "significant_cost": SIGNIFICANT_COST * c2}
     return res, std, corr, summary
 
 

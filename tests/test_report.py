@@ -17,7 +17,7 @@ from pipeline.model.motion import log_motion
 from pipeline.platform_log import read_platform_log
 from pipeline.report import write_report
 from pipeline.report.artifacts import LOG_MARGIN_S, load_results, platform_motion
-from pipeline.report.sections import fit_section
+from pipeline.report.sections import fit_section, pm
 from pipeline.session import load_session
 
 SECTION_IDS = ("session", "calibration", "tracking", "alignment", "overlay", "fit", "residuals", "swing", "budget")
@@ -52,20 +52,34 @@ def test_no_external_references(report):
     assert "http://" not in text and "https://" not in text and "@import" not in text
 
 
+def _row(*cells: str) -> str:
+    """Table cells as the report writes them: numbers right-aligned (class num), words not."""
+    return "".join(f'<td class="num">{c}</td>' if re.match(r"[−\d]", c) else f"<td>{c}</td>" for c in cells)
+
+
 def test_fit_numbers_and_budget_come_from_the_artifacts(report):
     results, text = report
     fit = json.loads((results / "fit.json").read_text())
     for name, p in fit["parameters"].items():
         assert f"<td>{name}</td>" in text
-        if p["std"] is not None:
-            assert f"<td>{p['value']:.3g}</td><td>{p['std']:.3g}</td>" in text
-    assert f"<td>{fit['metrics']['psi1']['fit_percent']:.3g}</td>" in text
+    k_l = fit["parameters"]["antiswing.k_l"]
+    assert (k_l["value"], k_l["std"]) == (0.4871, 0.0213) and _row("0.487", "0.021") in text  # the std's decimals
+    assert _row(f"{fit['metrics']['psi1']['fit_percent']:.3g}") in text
     budget = json.loads((results / "error_budget.json").read_text())
-    assert f"<td>{100 * budget['measurement_share']['theta1']:.3g}</td>" in text
+    total, resid = budget["angles"]["theta1"]["total_deg"], budget["fit_residual_rms_deg"]["theta1"]
+    assert _row(f"{total / resid:.3g}", "100+" if total > resid else f"{100 * budget['measurement_share']['theta1']:.3g}") in text
     # tracking: cam0 hook has 25 frames, 23 ok, 1 rejected (k=5), 1 missing (k=10), 2 gaps of 1 frame
-    assert "<td>cam0</td><td>hook</td><td>25</td><td>23</td><td>1</td><td>1</td><td>2</td><td>1</td>" in text
-    # residual RMS of theta1 = |sim offset| = 0.5 deg
-    assert re.search(r"<td>theta1</td><td>0\.5</td><td>-0\.5</td>", text)
+    assert _row("cam0", "hook", "25", "23", "1", "1", "2", "1") in text
+    # residual RMS of theta1 = |sim offset| = 0.5 deg, its mean -0.5 with a typeset minus
+    assert _row("θ1", "0.5", "−0.5") in text
+
+
+def test_values_are_shown_to_their_std():
+    assert pm(0.49953, 0.00095) == ("0.49953", "0.00095")
+    assert pm(0.49953, 0.0042) == ("0.4995", "0.0042")
+    assert pm(10.006, 0.0042) == ("10.0060", "0.0042")
+    assert pm(-15.5, 27.9) == ("−16", "28")
+    assert pm(3.2171, None) == ("3.217", "–")
 
 
 def test_missing_artifacts_are_explained(tmp_path):
@@ -87,7 +101,7 @@ def test_single_pendulum_with_a_fit(tmp_path):
     results = write_results(tmp_path / "s" / "results", double=False)
     write_report(session, results, results / "report.html")
     text = (results / "report.html").read_text()
-    assert "<td>psi1</td><td>0.3</td><td>92.5</td>" in text and "<td>theta2</td><td>0.2</td>" not in text
+    assert _row("ψ1", "0.3", "92.5") in text and _row("θ2", "0.2") not in text
     assert set(fit_residual_rms(load_results(results, session))) == {"theta1", "psi1"}
 
 
@@ -111,9 +125,11 @@ def test_other_local_minima_are_mentioned_only_when_found(report, tmp_path):
     session = load_session(write_session(tmp_path / "s"))
     res = load_results(results, session)
     assert "other local minim" not in fit_section(session, res)[2]
-    res.fit["std_detail"] = {"minima": {"restarts": 2, "costs": [1010.87, 1007.55], "weights": [1.0, 1.87]}}
+    res.fit["std_detail"] = {"minima": {"restarts": 2, "costs": [1010.87, 1007.55], "weights": [1.0, 1.87],
+                                        "significant_cost": 10.6}}
     body = fit_section(session, res)[2]
-    assert "1 other local minimum(s) (cost -3.32 against the reported one)" in body
+    assert "1 other local minimum(s), with costs 3.32 lower than the reported one" in body
+    assert "only when lower by more than 10.6" in body
 
 
 def test_measurement_lags_are_tabled_in_ms_only_when_fitted(report, tmp_path):
@@ -122,7 +138,10 @@ def test_measurement_lags_are_tabled_in_ms_only_when_fitted(report, tmp_path):
     res = load_results(results, session)
     assert "measurement lag" not in fit_section(session, res)[2]
     res.fit["measurement_lags"] = {"theta2": {"value_s": 1.2e-3, "std_s": 0.8e-3, "prior_std_s": 1.5e-3}}
-    assert "<td>theta2</td><td>1.2</td><td>0.8</td><td>1.5</td>" in fit_section(session, res)[2]
+    body = fit_section(session, res)[2]
+    assert _row("θ2", "1.20", "0.80", "1.5") in body and "does not determine them" not in body
+    res.fit["measurement_lags"]["theta2"]["std_s"] = 1.5e-3  # no narrower than its prior: said so
+    assert "does not determine them" in fit_section(session, res)[2]
 
 
 def test_platform_motion_reads_only_the_logs_stretch_around_the_record(tmp_path):

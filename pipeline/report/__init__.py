@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import datetime
 import html
+import importlib.metadata
 import logging
 from pathlib import Path
 from string import Template
@@ -22,6 +23,14 @@ log = logging.getLogger(__name__)
 _TEMPLATE = Template((Path(__file__).with_name("template.html")).read_text(encoding="utf-8"))
 
 
+def _version() -> str:
+    """The pipeline's installed version, for tracing a report to the code that made it."""
+    try:
+        return importlib.metadata.version("crane-rig-pipeline")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def write_report(session: Session, results_dir: Path, path: Path) -> None:
     """Write the report for the artifacts in ``results_dir`` to ``path`` (atomically)."""
     res = load_results(Path(results_dir), session)
@@ -33,6 +42,7 @@ def write_report(session: Session, results_dir: Path, path: Path) -> None:
     page = _TEMPLATE.substitute(
         title=html.escape(f"Double-pendulum anti-swing rig — {session.name}"),
         generated=datetime.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
-        results=html.escape(str(Path(results_dir).resolve())), toc="".join(toc), body="\n".join(body))
+        results=html.escape(str(Path(results_dir).resolve())), version=html.escape(_version()), toc="".join(toc),
+        body="\n".join(body))
     write_text_atomic(path, page)
     log.info("report written to %s (%.1f kB)", path, len(page) / 1e3)

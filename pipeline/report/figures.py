@@ -17,29 +17,33 @@ import numpy as np  # noqa: E402
 
 MEASURED, SIMULATED, BAND = "#1f77b4", "#d62728", "#9ecae1"
 STYLE = {"font.family": "serif", "font.size": 9, "axes.grid": True, "grid.alpha": 0.3, "axes.linewidth": 0.8,
-         "legend.frameon": False, "figure.dpi": 110}
+         "legend.frameon": False, "figure.dpi": 150}  # 150 dpi: sharp in a printed (A4) report
 
 
-def to_data_uri(fig) -> str:
-    """Render a figure as a base64 PNG data URI and close it."""
+def to_data_uri(fig, tight: bool = True) -> str:
+    """Render a figure as a base64 PNG data URI and close it; tight=False keeps the figure's own size."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", bbox_inches="tight")
+    fig.savefig(buf, format="png", bbox_inches="tight" if tight else None)
     plt.close(fig)
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
 def overlay_figure(t: np.ndarray, y: np.ndarray, std: np.ndarray, t_sim: np.ndarray | None,
                    y_sim: np.ndarray | None, title: str) -> str:
-    """One Fig. 11/12 panel: measured (N,) with ±std band (N,) and simulated (M,) against time."""
+    """One Fig. 11/12 panel: measured (N,) with ±std band (N,) and simulated (M,) against time.
+
+    The measured line is drawn wide and light under a thin dashed simulation, so both stay visible
+    where they agree to a line's width; every panel has the same size (no tight crop), so a grid of
+    them lines up."""
     with plt.rc_context(STYLE):
-        fig, ax = plt.subplots(figsize=(5.2, 2.8))
+        fig, ax = plt.subplots(figsize=(5.2, 3.0), layout="constrained")
         ax.fill_between(t, y - std, y + std, color=BAND, lw=0, label="measured ±1σ")
-        ax.plot(t, y, color=MEASURED, lw=1.0, label="experimental value")
+        ax.plot(t, y, color=MEASURED, lw=2.2, alpha=0.55, label="measured")
         if t_sim is not None:
-            ax.plot(t_sim, y_sim, color=SIMULATED, lw=1.0, ls="--", label="simulation value")
+            ax.plot(t_sim, y_sim, color=SIMULATED, lw=0.9, ls="--", label="simulated")
         ax.set(xlabel="Time (s)", ylabel="Angle (°)", title=title)
-        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=3, fontsize=8)
-        return to_data_uri(fig)
+        fig.legend(loc="outside lower center", ncol=3, fontsize=8)
+        return to_data_uri(fig, tight=False)
 
 
 def platform_figure(t: np.ndarray, roll: np.ndarray, pitch: np.ndarray) -> str:
@@ -88,10 +92,13 @@ def autocorrelation(y: np.ndarray, max_lag: int) -> tuple[np.ndarray, np.ndarray
     return lags, np.array([(z[: y.size - k] * z[k:]).sum() / var for k in lags])
 
 
-def budget_figure(budget: dict) -> str:
-    """Error budget per angle: imaging-chain total next to the fit residual RMS (deg), bars by source."""
+def budget_figure(budget: dict, labels: list[str] | None = None) -> str:
+    """Error budget per angle: imaging-chain total next to the fit residual RMS (deg), bars by source
+    (those that are zero on every angle left out); labels: the angles' names on the axis."""
     angles = list(budget["angles"])
-    sources = list(dict.fromkeys(s for a in angles for s in budget["angles"][a]["sources"]))
+    labels = labels or angles
+    sources = [s for s in dict.fromkeys(s for a in angles for s in budget["angles"][a]["sources"])
+               if any(budget["angles"][a]["sources"].get(s) for a in angles)]
     resid = budget.get("fit_residual_rms_deg") or {}
     with plt.rc_context(STYLE):
         fig, (ax_s, ax_t) = plt.subplots(1, 2, figsize=(9.0, 2.8))
@@ -100,11 +107,11 @@ def budget_figure(budget: dict) -> str:
         for i, s in enumerate(sources):
             ax_s.bar(x + (i - (len(sources) - 1) / 2) * w, [budget["angles"][a]["sources"].get(s) or 0 for a in angles],
                      width=w, label=s.replace("_", " "))
-        ax_s.set(xticks=x, xticklabels=angles, ylabel="RMS error (°)", title="Imaging-chain error by source")
-        ax_s.legend(fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.12))
+        ax_s.set(xticks=x, xticklabels=labels, ylabel="RMS error (°)", title="Imaging-chain error by source")
+        ax_s.legend(fontsize=8, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.12))
         ax_t.bar(x - 0.2, [budget["angles"][a]["total_deg"] for a in angles], 0.4, label="imaging chain (total)")
         ax_t.bar(x + 0.2, [resid.get(a) or np.nan for a in angles], 0.4, color=SIMULATED, label="fit residual RMS")
-        ax_t.set(xticks=x, xticklabels=angles, ylabel="RMS (°)", title="Measurement vs sim-vs-experiment gap")
-        ax_t.legend(fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.12))
+        ax_t.set(xticks=x, xticklabels=labels, ylabel="RMS (°)", title="Imaging chain against the fit residual")
+        ax_t.legend(fontsize=8, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.12))
         fig.tight_layout()
         return to_data_uri(fig)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import html
 import numbers
+import re
 
 import numpy as np
 import pandas as pd
@@ -19,6 +20,8 @@ from pipeline.session import Session
 TITLES = {"theta1": "(a) In-plane swing, primary pendulum θ1", "theta2": "(b) In-plane swing, secondary pendulum θ2",
           "psi1": "(c) Out-of-plane swing, primary pendulum ψ1", "psi2": "(d) Out-of-plane swing, secondary pendulum ψ2"}
 PANEL_ORDER = ("theta1", "theta2", "psi1", "psi2")
+_NUMBER = re.compile(r"^[−-]?\d[\d.]*\+?( ± [\d.]+)?$")  # a formatted number: right-aligned like the others
+LABEL = {"theta1": "θ1", "psi1": "ψ1", "theta2": "θ2", "psi2": "ψ2"}  # the tables' and figures' angle names
 
 
 def fmt(x, digits: int = 3) -> str:
@@ -28,16 +31,34 @@ def fmt(x, digits: int = 3) -> str:
     if isinstance(x, bool) or not isinstance(x, numbers.Real):
         return html.escape(str(x))
     if isinstance(x, numbers.Integral) or (float(x).is_integer() and abs(x) < 1e6):
-        return f"{int(x)}"  # counts (frames, detections) in full, never as 1e+03
-    return f"{x:.{digits}g}"
+        return _minus(f"{int(x)}")  # counts (frames, detections) in full, never as 1e+03
+    return _minus(f"{x:.{digits}g}")
+
+
+def _minus(text: str) -> str:
+    """A typeset minus sign (U+2212) in place of the hyphen of a formatted number."""
+    return text.replace("-", "−")
+
+
+def pm(value, std) -> tuple[str, str]:
+    """(value, std) as table cells: the std to two significant figures and the value to the same
+    decimal place, so that neither hides the other (0.49953 ± 0.00095 reads 0.4995, 0.00095)."""
+    if value is None or std is None or not np.isfinite(std) or std <= 0:
+        return fmt(value, 4), fmt(std)
+    decimals = int(1 - np.floor(np.log10(std)))
+    if decimals > 8 or abs(value) >= 1e6:  # far from a table's scale: significant figures instead
+        return fmt(value, 6), fmt(std, 2)
+    places = max(decimals, 0)
+    return _minus(f"{value:.{places}f}"), _minus(f"{std:.{places}f}")
 
 
 def table(headers: list[str], rows: list[list], cls: str = "") -> str:
     """An HTML table; cells are formatted with :func:`fmt` unless already str (then escaped)."""
-    cell = lambda v: html.escape(v) if isinstance(v, str) else fmt(v)  # noqa: E731
+    cell = lambda v: (f'<td class="num">{html.escape(v)}</td>' if _NUMBER.match(v) else f"<td>{html.escape(v)}</td>") \
+        if isinstance(v, str) else f'<td class="num">{fmt(v)}</td>'  # noqa: E731
     head = "".join(f"<th>{html.escape(h)}</th>" for h in headers)
-    body = "".join("<tr>" + "".join(f"<td>{cell(v)}</td>" for v in r) + "</tr>" for r in rows)
-    return f'<table class="{cls}"><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>'
+    body = "".join("<tr>" + "".join(cell(v) for v in r) + "</tr>" for r in rows)
+    return f'<div class="scroll"><table class="{cls}"><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table></div>'
 
 
 def not_available(what: str, why: str) -> str:
@@ -81,19 +102,30 @@ def calibration_section(session: Session, res: Results):
     if not res.calibrations:
         return "calibration", "Calibration quality", not_available("Calibration", "; ".join(
             v for k, v in res.missing.items() if k.startswith("calibration")) or "no calibration files")
-    rows, extras = [], []
+    rows = []
     for name, cal in res.calibrations.items():
         K = np.asarray(cal.K)
         rows.append([name, f"{cal.image_size[0]}×{cal.image_size[1]}", K[0, 0], K[1, 1], K[0, 2], K[1, 2],
-                     ", ".join(f"{d:.3g}" for d in cal.dist), _vec(cal.centre_W), cal.rms_px])
-        quality = cal.extra.get("quality")
-        if isinstance(quality, dict):
-            extras += [[name, str(k), _quality_value(v)] for k, v in quality.items()]
+                     ", ".join(fmt(d) for d in cal.dist), _vec(cal.centre_W), cal.rms_px])
     body = table(["camera", "image", "fx (px)", "fy (px)", "cx (px)", "cy (px)", "k1 k2 p1 p2 k3",
                   "centre in world", "reprojection RMS (px)"], rows)
-    body += table(["camera", "quality item", "value"], extras) if extras else (
+    quality = {name: cal.extra.get("quality") for name, cal in res.calibrations.items()}
+    quality = {name: q for name, q in quality.items() if isinstance(q, dict)}
+    items = [k for k in dict.fromkeys(k for q in quality.values() for k in q) if k != "rms_px"]  # rms: above
+    extras = [[QUALITY_LABELS.get(k, k), *(_quality_value(q[k]) if k in q else "–" for q in quality.values())]
+              for k in items]
+    body += table(["quality item", *quality], extras) if extras else (
         '<p class="note">No detailed quality report in the calibration files; the reprojection RMS is shown.</p>')
     return "calibration", "Calibration quality", body
+
+
+QUALITY_LABELS = {  # calibration/quality.py's keys, as a reader of the report knows them
+    "source": "intrinsics from", "per_image_px": "reprojection RMS per board image (px)",
+    "images_used": "board images used", "rejected": "board images rejected (why)",
+    "std": "parameter std (fx fy cx cy in px; distortion unitless)", "cov": "parameter covariance",
+    "coverage": "image covered by board corners (share of an 8 × 6 grid of cells)",
+    "extrinsics_rms_px": "world-board reprojection RMS (px)", "warnings": "warnings",
+}
 
 
 def _quality_value(v) -> str:
@@ -143,13 +175,13 @@ def alignment_section(session: Session, res: Results):
     if res.alignment is None:
         return "alignment", "Clock alignment", not_available("Alignment", res.missing.get("alignment.json", ""))
     a = res.alignment
+    if a.get("method") == "none":
+        return "alignment", "Clock alignment", '<p>No platform log: the platform is taken as still (no clock to align).</p>'
     rows = [["method", str(a.get("method"))], ["offset (s)", _pm(a.get("offset_s"), a.get("offset_std_s"))],
             ["drift (ppm)", _pm(a.get("drift_ppm"), a.get("drift_std_ppm"))], ["quality (0–1)", a.get("quality")]]
     body = table(["alignment", "value"], rows) + '<p class="note">t_platform = offset + (1 + drift·1e-6) · t_camera.</p>'
     al = res.aligned
-    if a.get("method") == "none":
-        body += '<p class="note">No platform log: the platform is taken as still.</p>'
-    elif al is not None and {"roll_deg", "pitch_deg"} <= set(al.columns):
+    if al is not None and {"roll_deg", "pitch_deg"} <= set(al.columns):
         t = al["t_s"].to_numpy(float)
         body += figure(figures.platform_figure(t, al["roll_deg"].to_numpy(float), al["pitch_deg"].to_numpy(float)),
                        "Platform roll and pitch on the camera clock after alignment.")
@@ -157,7 +189,7 @@ def alignment_section(session: Session, res: Results):
 
 
 def _pm(value, std) -> str:
-    return "–" if value is None else f"{value:.4g} ± {fmt(std)}"
+    return "–" if value is None else " ± ".join(pm(value, std))
 
 
 def overlay_section(session: Session, res: Results):
@@ -171,31 +203,45 @@ def overlay_section(session: Session, res: Results):
         y = res.angles[f"{a}_deg"].to_numpy(float)
         std = res.angles.get(f"{a}_std_deg", pd.Series(np.zeros_like(y))).to_numpy(float)
         ts, ys = (sim["t_s"].to_numpy(float), sim[f"{a}_deg"].to_numpy(float)) if sim is not None else (None, None)
-        figs.append(figure(figures.overlay_figure(t, y, std, ts, ys, TITLES[a]), TITLES[a]))
+        figs.append(figure(figures.overlay_figure(t, y, std, ts, ys, TITLES[a]), _overlay_caption(res, a, std)))
     body = '<div class="grid">' + "".join(figs) + "</div>"
     if sim is None:
         body = not_available("The simulated curves", res.missing.get("simulation.csv", "")) + body
     return "overlay", title, body
 
 
+def _overlay_caption(res: Results, angle: str, std: np.ndarray) -> str:
+    """A panel's caption: the measurement's median 1σ and, with a fit, its RMSE and fit %."""
+    text = f"{LABEL[angle]}: measured (median 1σ {fmt(float(np.nanmedian(std)), 2)}°)"
+    m = ((res.fit or {}).get("metrics") or {}).get(angle)
+    if m:
+        text += f" against the fitted simulation: RMSE {fmt(m.get('rmse_deg'), 2)}°, fit {fmt(m.get('fit_percent'))} %"
+    return text + "."
+
+
 def fit_section(session: Session, res: Results):
     if res.fit is None:
         return "fit", "Fitted parameters and metrics", not_available("The fit", res.missing.get("fit.json", ""))
-    params = [[name, p.get("value"), p.get("std") if p.get("free") else None, _bounds(p.get("bounds")),
-               "free" if p.get("free") else "fixed"]
-              for name, p in res.fit.get("parameters", {}).items()]
-    metrics = [[a, m.get("rmse_deg"), m.get("fit_percent"), m.get("max_abs_deg")]
+    device = session.antiswing.enabled
+    params = [[name, *_value_and_std(p), _bounds(p.get("bounds")), "free" if p.get("free") else "fixed"]
+              for name, p in res.fit.get("parameters", {}).items()
+              if device or not name.startswith("antiswing.")]  # the device's law is not in a free swing
+    metrics = [[LABEL.get(a, a), m.get("rmse_deg"), m.get("fit_percent"), m.get("max_abs_deg")]
                for a, m in res.fit.get("metrics", {}).items() if m]  # null: an angle not measured
-    body = table(["parameter (session.toml key)", "value", "std (1σ)", "bounds", ""], params)
+    body = table(["parameter (session.toml key, its units)", "value", "std (1σ)", "bounds", "status"], params)
     body += table(["angle", "RMSE (°)", "fit (%)", "max |error| (°)"], metrics)
-    offsets = [[a, o.get("value"), o.get("std"), o.get("prior_std")]
+    offsets = [[LABEL.get(a, a), *pm(o.get("value"), o.get("std")), fmt(o.get("prior_std"), 2)]
                for a, o in (res.fit.get("measurement_offsets") or {}).items()]
     if offsets:
         body += table(["angle", "measurement offset (°)", "std (1σ)", "prior std (calibration)"], offsets)
-    lags = [[a, *(1e3 * v if v is not None else None for v in (g.get("value_s"), g.get("std_s"), g.get("prior_std_s")))]
+    lags = [[LABEL.get(a, a), *(1e3 * v if v is not None else None for v in (g.get("value_s"), g.get("std_s"), g.get("prior_std_s")))]
             for a, g in (res.fit.get("measurement_lags") or {}).items()]
+    lag_cells = [[a, *pm(value, std), fmt(prior, 2)] for a, value, std, prior in lags]
     if lags:
-        body += table(["angle", "measurement lag (ms)", "std (1σ)", "prior std (inter-frame video)"], lags)
+        body += table(["angle", "measurement lag (ms)", "std (1σ)", "prior std (inter-frame video)"], lag_cells)
+        if all(g[2] is not None and g[3] and g[2] >= 0.9 * g[3] for g in lags):
+            body += ('<p class="note">The lags\' std is no smaller than their prior\'s: the record does not '
+                     'determine them, and their prior widens the damping\'s std instead.</p>')
     body += ('<p class="note">fit % = 100 · (1 − ‖y − ŷ‖ / ‖y − mean y‖), ŷ the simulation plus the measurement '
              f'offset (the calibration\'s constant error per angle){" and lag" if lags else ""}. '
              f'Std: {res.fit.get("std_method", "–")}.'
@@ -205,12 +251,17 @@ def fit_section(session: Session, res: Results):
 
 def _minima_note(fit: dict) -> str:
     """A sentence on the other local minima the fit's restarts found, '' when there were none."""
-    costs = ((fit.get("std_detail") or {}).get("minima") or {}).get("costs") or []
+    minima = (fit.get("std_detail") or {}).get("minima") or {}
+    costs = minima.get("costs") or []
     if len(costs) < 2:
         return ""
-    others = ", ".join(f"{c - costs[0]:+.3g}" for c in costs[1:])
-    return (f" The restarts found {len(costs) - 1} other local minimum(s) (cost {others} against the reported "
-            "one); the std includes their spread (docs/fit.md).")
+    others = ", ".join(f"{abs(c - costs[0]):.3g} {'lower' if c < costs[0] else 'higher'}" for c in costs[1:])
+    threshold = minima.get("significant_cost")
+    rule = ("" if threshold is None else
+            f"; a restart's minimum replaces the reported one only when lower by more than {threshold:.3g} (a "
+            "likelihood ratio of e²), so the one reached from the session's values is kept")
+    return (f" The restarts found {len(costs) - 1} other local minimum(s), with costs {others} than the reported "
+            f"one{rule}. The std includes their spread (docs/fit.md).")
 
 
 def _codec_caution(session: Session) -> str:
@@ -230,8 +281,19 @@ def _codec_caution(session: Session) -> str:
             "video where you can (docs/fit.md).</p>")
 
 
+def _value_and_std(p: dict) -> tuple[str, str]:
+    """A parameter's value and std cells: the value to the std's decimal place when free."""
+    if not p.get("free") or p.get("std") is None:
+        return fmt(p.get("value"), 4), "–"
+    return pm(p["value"], p["std"])
+
+
 def _bounds(b) -> str:
-    return "–" if not b else f"[{fmt(b[0])}, {fmt(b[1])}]"
+    """[lower, upper] with an open end (null in fit.json) as ∞."""
+    if not b:
+        return "–"
+    low, high = ("−∞" if b[0] is None else fmt(b[0])), ("∞" if b[1] is None else fmt(b[1]))
+    return f"[{low}, {high}]" if b[1] is not None else f"[{low}, ∞)"
 
 
 def residual_section(session: Session, res: Results):
@@ -240,12 +302,15 @@ def residual_section(session: Session, res: Results):
         why = res.missing.get("simulation.csv") or res.missing.get("angles.csv", "")
         return "residuals", "Residuals", not_available("Residuals", why)
     series = {a: r[f"{a}_deg"].to_numpy(float) for a in res.measured_angles()}
-    rows = [[a, float(np.sqrt(np.nanmean(y ** 2))), float(np.nanmean(y)),
+    rows = [[LABEL.get(a, a), float(np.sqrt(np.nanmean(y ** 2))), float(np.nanmean(y)),
              float(figures.autocorrelation(y, 1)[1][-1])] for a, y in series.items()]
     body = table(["angle", "RMS (°)", "mean (°)", "lag-1 autocorrelation"], rows)
-    body += figure(figures.residual_figure(r["t_s"].to_numpy(float), series),
-                   "Residuals at the measured frames and their autocorrelation; a structured residual "
-                   "(autocorrelation outside the band) is model error, white residual is measurement noise.")
+    body += figure(figures.residual_figure(r["t_s"].to_numpy(float), {LABEL.get(a, a): y for a, y in series.items()}),
+                   "Residuals at the measured frames and their autocorrelation. The measured angles are "
+                   "smoothed (Kalman smoother), so even pure measurement error is correlated over many frames: "
+                   "a lag-1 autocorrelation near 1 does not by itself mean model error. Read the residual's "
+                   "size against the error budget below, and its shape (a periodic or drifting residual) for "
+                   "what the model misses.")
     return "residuals", "Residuals", body
 
 
@@ -257,7 +322,7 @@ def swing_section(session: Session, res: Results):
     for a in res.measured_angles():
         m = _swing(res.angles, a)
         s = _swing(res.simulation, a) if res.simulation is not None else (None, None)
-        rows.append([a, m[0], s[0], m[1], s[1]])
+        rows.append([LABEL.get(a, a), m[0], s[0], m[1], s[1]])
     body = table(["angle", "reduction measured (%)", "reduction simulated (%)", "settling measured (s)",
                   "settling simulated (s)"], rows)
     body += ('<p class="note">As in the fit (docs/model.md): amplitude = max |angle| over the first and the last '
@@ -280,15 +345,32 @@ def budget_section(session: Session, res: Results):
     sources = list(dict.fromkeys(s for a in b["angles"].values() for s in a["sources"]))  # the JSON's order
     share = b.get("measurement_share") or {}
     resid = b.get("fit_residual_rms_deg") or {}
-    rows = [[a, *[v["sources"].get(s) for s in sources], v["total_deg"], resid.get(a),
-             None if share.get(a) is None else 100 * share[a]] for a, v in b["angles"].items()]
+    rows = [[LABEL.get(a, a), *[v["sources"].get(s) for s in sources], v["total_deg"], resid.get(a),
+             _ratio(v["total_deg"], resid.get(a)), _share(share.get(a), v["total_deg"], resid.get(a))]
+            for a, v in b["angles"].items()]
     body = table(["angle", *[s.replace("_", " ") + " (°)" for s in sources], "total (°)", "fit residual RMS (°)",
-                  "measurement share (%)"], rows)
+                  "total / residual", "measurement share (%)"], rows)
     body += (f'<p class="note">Method: {html.escape(str(b.get("method", "")))}; twin of {fmt(b.get("twin_duration_s"))} s, '
-             f'{fmt(b.get("n_frames"))} frames. Measurement share = total² / residual², clipped to [0, 100] %: '
-             'the part of the sim-vs-experiment mean-square gap the imaging chain alone explains; the rest is model.</p>')
-    body += figure(figures.budget_figure(b), "Imaging-chain error per source and against the fit residual.")
+             f'{fmt(b.get("n_frames"))} frame images over all cameras. A source that was not in the session (no '
+             'timestamps: no jitter, no dropped frames) shows 0. Measurement share = total² / residual², at most '
+             '100 %: the part of the sim-vs-experiment mean-square gap the imaging chain alone explains; the rest '
+             'is model. A total above the residual (share "100+") means the whole gap is within the imaging '
+             "chain's error: the fit's measurement offsets and parameters take up part of that error (a "
+             "calibration's constant error per angle), which the budget counts whole.</p>")
+    body += figure(figures.budget_figure(b, [LABEL.get(a, a) for a in b["angles"]]),
+                   "Imaging-chain error per source and against the fit residual.")
     return "budget", title, body
+
+
+def _ratio(total, residual):
+    return None if total is None or not residual else total / residual
+
+
+def _share(share, total, residual):
+    """The measurement share cell (%): '100+' where the imaging chain's error exceeds the residual."""
+    if share is None:
+        return None
+    return "100+" if total is not None and residual and total > residual else 100 * share
 
 
 SECTIONS = (session_section, calibration_section, tracking_section, alignment_section, overlay_section,
