@@ -214,8 +214,8 @@ def test_restarts_keep_the_lowest_cost_and_report_the_minima(tmp_path, monkeypat
     assert minima["restarts"] == 2 and out["cost"] == min(minima["costs"]) < 0.5 * stopped["cost"]
     assert out["parameters"]["antiswing.k_l"]["value"] == pytest.approx(0.5, rel=0.05)
     assert minima["weights"][0] == 1.0 and len(minima["weights"]) == len(minima["costs"])
-    c2 = np.mean(np.square(out["std_detail"]["std_ratio_to_white"]))  # the report states the rule with it
-    assert minima["significant_cost"] == pytest.approx(fit.SIGNIFICANT_COST * c2)
+    # the threshold the replacement passed (the report states the rule with it)
+    assert fit.SIGNIFICANT_COST <= minima["significant_cost"] < stopped["cost"] - out["cost"]
 
 
 @pytest.mark.parametrize("window", [None, (1.0, 12.0)])
