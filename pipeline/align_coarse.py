@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import correlate
 
-from pipeline.errors import StageError
+from pipeline.errors import DataError, StageError
 from pipeline.platform_log import PlatformLog, check_coverage
 
 MIN_MOTION_PX = 2.0  # predicted marker motion (rms px) below which the log is too weak to align on
@@ -87,7 +87,18 @@ def coarse_offset(tracks: list[_Track], platform_log: PlatformLog, centre_s: flo
         """The coverage DataError when no lag covers MIN_COVER of the video (then the log's extent
         is the problem, said with the best-covering offset's interval), else StageError(message)."""
         if covering.max() < MIN_COVER * n_total:
-            check_coverage(platform_log, s0 / scale, (s0 + (n - 1) * GRID_DT) / scale, best_s, drift_ppm, MIN_COVER)
+            video = (s0 / scale, (s0 + (n - 1) * GRID_DT) / scale)
+            log_s = platform_log.t_s[-1] - platform_log.t_s[0]
+            try:
+                check_coverage(platform_log, *video, best_s, drift_ppm, MIN_COVER)
+            except DataError as exc:
+                if log_s >= MIN_COVER * (video[1] - video[0]):
+                    raise
+                # a log shorter than the video covers it at no offset: say that first, then where it fits best
+                raise DataError(f"{platform_log.label()}: the platform log spans {log_s:.2f} s, the video "
+                                f"{video[1] - video[0]:.2f} s, so no clock offset lets it cover "
+                                f"{100 * MIN_COVER:.0f} % of the video; at the offset that covers most: "
+                                f"{str(exc).split(': ', 1)[1]}") from None
         return StageError(f"{platform_log.label()}: {message}")
 
     if not valid.any():

@@ -103,6 +103,16 @@ def test_log_not_covering_the_video_names_the_file(tmp_path):
         estimate_alignment(session, tracks, {"cam0": synth.camera()}, plog)
 
 
+def test_log_shorter_than_the_video_says_so_first(tmp_path):
+    """A 10 s log for a 30 s video covers it at no offset: the error says that before where it fits best
+    (an outside check read the best-fitting offset alone as a wrong estimate)."""
+    session, tracks, plog = _setup(tmp_path, log_span=(OFFSET_S, OFFSET_S + 10.0))
+    with pytest.raises(DataError, match=r"platform\.csv: the platform log spans (9\.99|10\.00) s, the video (29\.9\d|30\.00) s, so no "
+                                         r"clock offset lets it cover 90 % of the video; at the offset that covers "
+                                         r"most: .*does not cover camera time"):
+        estimate_alignment(session, tracks, {"cam0": synth.camera()}, plog)
+
+
 def test_log_covering_most_of_the_video_warns_and_aligns(tmp_path, caplog):
     session, tracks, plog = _setup(tmp_path, log_span=(-5.0, OFFSET_S + 28.5))
     with caplog.at_level(logging.WARNING):
