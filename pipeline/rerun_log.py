@@ -26,6 +26,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from pipeline.frames import open_frames
+from pipeline.log_once import demoted
 from pipeline.io_utils import atomic_path
 from pipeline.model.geometry import ship_to_world
 from pipeline.report.artifacts import (Results, angle_matrix, load_results, platform_motion, residuals,
@@ -215,7 +216,15 @@ def _overlay_points(session: Session, res: Results, t_frames: np.ndarray) -> dic
 
 
 def _log_cameras(rec, session: Session, res: Results, max_width: int, quality: int, budget_mb: float) -> None:
-    """Stream every camera's frames into the recording, one stride for all chosen by the budget."""
+    """Stream every camera's frames into the recording, one stride for all chosen by the budget.
+
+    The frame reader's warnings (a corrupt frame, a timestamps gap) are logged at INFO here, named
+    'recording: ': the track stage warned of them already, and twice read as two faults."""
+    with demoted("recording: ", ("pipeline.frames", "pipeline.png_decode")):
+        _stream_cameras(rec, session, res, max_width, quality, budget_mb)
+
+
+def _stream_cameras(rec, session: Session, res: Results, max_width: int, quality: int, budget_mb: float) -> None:
     sources = [open_frames(cam, session.frame_interval_s) for cam in session.cameras]
     n_total = sum(len(s) for s in sources)
     stride = None

@@ -110,6 +110,19 @@ def test_frame_budget_sets_a_stride(tmp_path, double_recording):
     assert 1 <= len(blobs) < N_FRAMES / 4
 
 
+def test_a_corrupt_frame_is_not_warned_of_twice(tmp_path, caplog):
+    """The track stage warns of a corrupt frame; the recording, reading the frames again, says it at INFO."""
+    import logging
+    session = load_session(write_session(tmp_path / "s", double=False, with_log=False))
+    results = write_results(tmp_path / "s" / "results", double=False, with_fit=False, with_log=False)
+    (tmp_path / "s" / "cam0" / "frame_000004.png").write_bytes(b"not a png")
+    with caplog.at_level(logging.INFO):
+        write_recording(session, results, results / "recording.rrd")
+    frames = [r for r in caplog.records if r.name == "pipeline.frames"]
+    assert any("recording: camera 'cam0': frame 4" in r.getMessage() for r in frames)
+    assert all(r.levelno == logging.INFO for r in frames)
+
+
 def test_single_pendulum_without_fit(tmp_path):
     session = load_session(write_session(tmp_path / "s", double=False, with_log=False))
     results = write_results(tmp_path / "s" / "results", double=False, with_fit=False, with_log=False)
