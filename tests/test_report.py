@@ -20,7 +20,7 @@ from pipeline.report.artifacts import LOG_MARGIN_S, load_results, platform_motio
 from pipeline.report.sections import fit_section, pm
 from pipeline.session import load_session
 
-SECTION_IDS = ("session", "calibration", "tracking", "alignment", "overlay", "fit", "residuals", "swing", "budget")
+SECTION_IDS = ("summary", "session", "calibration", "tracking", "alignment", "overlay", "fit", "residuals", "swing", "budget")
 
 
 @pytest.fixture(scope="module")
@@ -72,6 +72,16 @@ def test_fit_numbers_and_budget_come_from_the_artifacts(report):
     assert _row("cam0", "hook", "25", "23", "1", "1", "2", "1") in text
     # residual RMS of theta1 = |sim offset| = 0.5 deg, its mean -0.5 with a typeset minus
     assert _row("θ1", "0.5", "−0.5") in text
+
+
+def test_summary_quotes_the_artifacts(report):
+    results, text = report
+    summary = text[text.index('<section id="summary">'):text.index('<section id="session">')]
+    fit = json.loads((results / "fit.json").read_text())
+    assert "K_l fitted 0.487 ± 0.021 s/rad (session.toml 0.5)" in summary
+    assert f"ψ1 {fit['metrics']['psi1']['fit_percent']:.3g} %" in summary
+    budget = json.loads((results / "error_budget.json").read_text())
+    assert f"θ1 {budget['angles']['theta1']['total_deg']:.2g}° / " in summary
 
 
 def test_values_are_shown_to_their_std():

@@ -16,6 +16,7 @@ from string import Template
 from pipeline.io_utils import write_text_atomic
 from pipeline.report.artifacts import load_results
 from pipeline.report.sections import SECTIONS
+from pipeline.report.summary import summary_section
 from pipeline.session import Session
 
 log = logging.getLogger(__name__)
@@ -35,7 +36,7 @@ def write_report(session: Session, results_dir: Path, path: Path) -> None:
     """Write the report for the artifacts in ``results_dir`` to ``path`` (atomically)."""
     res = load_results(Path(results_dir), session)
     toc, body = [], []
-    for build in SECTIONS:
+    for build in (summary_section, *SECTIONS):
         key, title, content = build(session, res)
         toc.append(f'<li><a href="#{key}">{html.escape(title)}</a></li>')
         body.append(f'<section id="{key}"><h2>{html.escape(title)}</h2>{content}</section>')
