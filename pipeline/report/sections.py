@@ -42,7 +42,7 @@ def _minus(text: str) -> str:
 
 def pm(value, std) -> tuple[str, str]:
     """(value, std) as table cells: the std to two significant figures and the value to the same
-    decimal place, so that neither hides the other (0.49953 ± 0.00095 reads 0.4995, 0.00095)."""
+    decimal place, so that neither hides the other (K_l 0.49953 ± 0.000949 reads 0.49953, 0.00095)."""
     if value is None or std is None or not np.isfinite(std) or std <= 0:
         return fmt(value, 4), fmt(std)
     decimals = int(1 - np.floor(np.log10(std)))
