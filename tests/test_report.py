@@ -84,6 +84,13 @@ def test_summary_quotes_the_artifacts(report):
     assert f"θ1 {budget['angles']['theta1']['total_deg']:.2g}° / " in summary
 
 
+def test_a_settling_time_in_the_records_last_window_is_marked():
+    from pipeline.report.sections import _settling
+    angles = pd.DataFrame({"t_s": np.arange(0.0, 30.01, 0.03)})
+    assert _settling(28.9, angles) == "28.9*" and _settling(15.0, angles) == 15.0  # settled for 15 s: kept
+    assert np.isnan(_settling(float("nan"), angles))
+
+
 def test_values_are_shown_to_their_std():
     assert pm(0.49953, 0.00095) == ("0.49953", "0.00095")
     assert pm(0.49953, 0.0042) == ("0.4995", "0.0042")

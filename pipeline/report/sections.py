@@ -20,7 +20,7 @@ from pipeline.session import Session
 TITLES = {"theta1": "(a) In-plane swing, primary pendulum θ1", "theta2": "(b) In-plane swing, secondary pendulum θ2",
           "psi1": "(c) Out-of-plane swing, primary pendulum ψ1", "psi2": "(d) Out-of-plane swing, secondary pendulum ψ2"}
 PANEL_ORDER = ("theta1", "theta2", "psi1", "psi2")
-_NUMBER = re.compile(r"^[−-]?\d[\d.]*\+?( ± [\d.]+)?$")  # a formatted number: right-aligned like the others
+_NUMBER = re.compile(r"^[−-]?\d[\d.]*[+*]?( ± [\d.]+)?$")  # a formatted number: right-aligned like the others
 LABEL = {"theta1": "θ1", "psi1": "ψ1", "theta2": "θ2", "psi2": "ψ2"}  # the tables' and figures' angle names
 
 
@@ -322,13 +322,23 @@ def swing_section(session: Session, res: Results):
     for a in res.measured_angles():
         m = _swing(res.angles, a)
         s = _swing(res.simulation, a) if res.simulation is not None else (None, None)
-        rows.append([LABEL.get(a, a), m[0], s[0], m[1], s[1]])
+        rows.append([LABEL.get(a, a), m[0], s[0], *(_settling(x, res.angles) for x in (m[1], s[1]))])
     body = table(["angle", "reduction measured (%)", "reduction simulated (%)", "settling measured (s)",
                   "settling simulated (s)"], rows)
     body += ('<p class="note">As in the fit (docs/model.md): amplitude = max |angle| over the first and the last '
              f'{DEFAULT_WINDOW_S:g} s (half the record when shorter than {2 * DEFAULT_WINDOW_S:g} s); settling = time after which |angle| stays within '
-             f'{100 * DEFAULT_BAND_FRACTION:g} % of the initial amplitude; – = not settled within the record.</p>')
+             f'{100 * DEFAULT_BAND_FRACTION:g} % of the initial amplitude; – = not settled within the record; '
+             f'* = inside the band for less than the record\'s last {DEFAULT_WINDOW_S:g} s, so a longer record may '
+             'move it.</p>')
     return "swing", title, body
+
+
+def _settling(t_s: float, angles: pd.DataFrame):
+    """A settling time's cell: marked '*' when the angle stayed settled for less than the last window."""
+    t = angles["t_s"].to_numpy(float)
+    if t_s is None or not np.isfinite(t_s) or t_s <= t[-1] - t[0] - DEFAULT_WINDOW_S:
+        return t_s
+    return fmt(t_s) + "*"
 
 
 def _swing(frame: pd.DataFrame, angle: str) -> tuple[float, float]:
