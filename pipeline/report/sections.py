@@ -179,7 +179,11 @@ def alignment_section(session: Session, res: Results):
         return "alignment", "Clock alignment", '<p>No platform log: the platform is taken as still (no clock to align).</p>'
     rows = [["method", str(a.get("method"))], ["offset (s)", _pm(a.get("offset_s"), a.get("offset_std_s"))],
             ["drift (ppm)", _pm(a.get("drift_ppm"), a.get("drift_std_ppm"))], ["quality (0–1)", a.get("quality")]]
-    body = table(["alignment", "value"], rows) + '<p class="note">t_platform = offset + (1 + drift·1e-6) · t_camera.</p>'
+    body = table(["alignment", "value"], rows) + (
+        '<p class="note">t_platform = offset + (1 + drift·1e-6) · t_camera. Quality = the share of the tracked '
+        "pivot / deck markers' motion the log explains times the correlation peak's distinctness (1 = perfect "
+        "and unique; a sea's motion, whose correlation has sidelobes, gives 0.3–0.7); the stds are the numbers "
+        "to judge the clock by (docs/alignment.md).</p>")
     al = res.aligned
     if al is not None and {"roll_deg", "pitch_deg"} <= set(al.columns):
         t = al["t_s"].to_numpy(float)
