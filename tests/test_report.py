@@ -63,7 +63,8 @@ def test_fit_numbers_and_budget_come_from_the_artifacts(report):
     for name, p in fit["parameters"].items():
         assert f"<td>{name}</td>" in text
     k_l = fit["parameters"]["antiswing.k_l"]
-    assert (k_l["value"], k_l["std"]) == (0.4871, 0.0213) and _row("0.487", "0.021") in text  # the std's decimals
+    assert (k_l["value"], k_l["std"]) == (0.4871, 0.0213)
+    assert _row("0.487", "0.021", "0.5") in text  # to the std's decimals, beside session.toml's value
     assert _row(f"{fit['metrics']['psi1']['fit_percent']:.3g}") in text
     budget = json.loads((results / "error_budget.json").read_text())
     total, resid = budget["angles"]["theta1"]["total_deg"], budget["fit_residual_rms_deg"]["theta1"]

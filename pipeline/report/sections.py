@@ -14,6 +14,8 @@ from pipeline.errors import DataError
 from pipeline.frames import inter_frame_codec
 from pipeline.report import figures
 from pipeline.report.artifacts import Results, residuals
+from pipeline.fit_params import parameter_table
+from pipeline.model import params_from_session
 from pipeline.model.metrics import DEFAULT_BAND_FRACTION, DEFAULT_WINDOW_S, settling_time_s, swing_reduction_percent
 from pipeline.session import Session
 
@@ -226,13 +228,15 @@ def _overlay_caption(res: Results, angle: str, std: np.ndarray) -> str:
 def fit_section(session: Session, res: Results):
     if res.fit is None:
         return "fit", "Fitted parameters and metrics", not_available("The fit", res.missing.get("fit.json", ""))
-    device = session.antiswing.enabled
-    params = [[name, *_value_and_std(p), _bounds(p.get("bounds")), "free" if p.get("free") else "fixed"]
+    device, nominal = session.antiswing.enabled, _session_values(session)
+    params = [[name, *_value_and_std(p), fmt(nominal.get(name), 4), _bounds(p.get("bounds")),
+               "free" if p.get("free") else "fixed"]
               for name, p in res.fit.get("parameters", {}).items()
               if device or not name.startswith("antiswing.")]  # the device's law is not in a free swing
     metrics = [[LABEL.get(a, a), m.get("rmse_deg"), m.get("fit_percent"), m.get("max_abs_deg")]
                for a, m in res.fit.get("metrics", {}).items() if m]  # null: an angle not measured
-    body = table(["parameter (session.toml key, its units)", "value", "std (1σ)", "bounds", "status"], params)
+    body = table(["parameter (session.toml key, its units)", "value", "std (1σ)", "session.toml", "bounds", "status"],
+                 params)
     body += table(["angle", "RMSE (°)", "fit (%)", "max |error| (°)"], metrics)
     offsets = [[LABEL.get(a, a), *pm(o.get("value"), o.get("std")), fmt(o.get("prior_std"), 2)]
                for a, o in (res.fit.get("measurement_offsets") or {}).items()]
@@ -283,6 +287,15 @@ def _codec_caution(session: Session) -> str:
             "measures against the intra frames, and the fit models what is left as a lag per angle (the table "
             "above), whose uncertainty widens the damping's std. Identify damping from PNG frames or FFV1 / MJPG "
             "video where you can (docs/fit.md).</p>")
+
+
+def _session_values(session: Session) -> dict[str, float]:
+    """{fit.json parameter name: the value session.toml gives it}; a start state it does not state is left out."""
+    sim = session.simulation
+    table = parameter_table(params_from_session(session), np.asarray(sim.initial_deg, float),
+                            np.asarray(sim.initial_rate_deg_s, float))
+    return {p.name: p.value for p in table
+            if not p.name.startswith("simulation.") or p.name.split(".")[1] in sim.stated}
 
 
 def _value_and_std(p: dict) -> tuple[str, str]:
