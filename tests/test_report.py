@@ -17,7 +17,8 @@ from pipeline.model.motion import log_motion
 from pipeline.platform_log import read_platform_log
 from pipeline.report import write_report
 from pipeline.report.artifacts import LOG_MARGIN_S, load_results, platform_motion
-from pipeline.report.sections import fit_section, pm
+from pipeline.report.cells import pm
+from pipeline.report.sections import fit_section
 from pipeline.session import load_session
 
 SECTION_IDS = ("summary", "session", "calibration", "tracking", "alignment", "overlay", "fit", "residuals", "swing", "budget")

@@ -11,7 +11,7 @@ import html
 import numpy as np
 
 from pipeline.report.artifacts import Results
-from pipeline.report.sections import LABEL, fmt, pm
+from pipeline.report.cells import LABEL, fmt, pm
 from pipeline.session import Session
 
 
