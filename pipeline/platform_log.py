@@ -260,7 +260,9 @@ def filled_gaps(platform_log: PlatformLog) -> PlatformLog:
     times, values, gaps = [t], [channels], []
     for i in starts:
         t0, t1 = t[i], t[i + 1]
-        inside = t0 + step * np.arange(1, int(np.ceil((t1 - t0) / step)))
+        # whole steps that stop half a step short of t1: a gap of exactly n steps put its last fill on t1
+        # itself (2e-14 s apart), and the smoothing spline of the report and recording failed on the pair
+        inside = t0 + step * np.arange(1, int(np.round((t1 - t0) / step)))
         reaches = [r for r in (max(GAP_FIT_S * 0.5**k, t1 - t0) for k in range(4)) if _sides_hold(t, t0, t1, r)]
         reaches = sorted(set(reaches)) or [max(GAP_FIT_S, t1 - t0)]
         trials = np.array([_trial_error(t, channels, t0, t1, r, noise) for r in reaches])  # (R, 6)

@@ -119,6 +119,18 @@ def test_a_gap_is_filled_along_the_motion_and_jitter_is_no_gap(tmp_path, caplog)
     assert (wide_start, wide_end) == pytest.approx((start - 0.03, end + 0.03))
 
 
+def test_a_gap_of_whole_steps_is_filled_without_a_twin_of_its_end(tmp_path):
+    """1.01 s missing from a 100 Hz log (an outside check): the fill's last sample fell on the gap's
+    end, 2e-14 s from it, and the report's smoothing spline (GCV) raised 'ill-posed' on the pair."""
+    from pipeline.model import log_motion
+    t = np.round(np.arange(0.0, 12.0, 0.01) + 0.23395, 6)
+    frame = pd.DataFrame({"t_s": t, "roll_deg": 3.0 * np.sin(2 * np.pi * t / 8.0), "pitch_deg": np.sin(t)})
+    frame[(t < 4.994) | (t > 6.003)].to_csv(tmp_path / "gap.csv", index=False)
+    log = read_platform_log(tmp_path / "gap.csv")
+    assert len(log.gaps) == 1 and np.diff(log.t_s).min() > 0.004
+    log_motion(log.as_camera_sees_it(0.03), 0.0, 0.0)  # the report's and the recording's motion: no error
+
+
 @pytest.mark.parametrize("gap_s, trusted", [(0.1, True), (0.4, False)])
 def test_a_fill_in_fast_motion_is_tried_beside_the_gap(tmp_path, gap_s, trusted):
     """Motion at a pendulum's periods (0.9 s and 1.3 s): a short gap is filled through a shorter reach and
