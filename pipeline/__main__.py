@@ -2,7 +2,8 @@
 
 Exit codes (docs/cli.md): 0 done, 1 internal error (a bug: the traceback goes to the log
 file), 2 bad usage or input, 3 session.toml problem, 4 unusable data file, 5 a stage
-could not produce a result, 6 some runs of a batch failed, 130 interrupted.
+could not produce a result, 6 some runs of a batch failed, 7 a run done but a non-essential
+stage failed (its output missing), 130 interrupted.
 """
 
 from __future__ import annotations

@@ -39,6 +39,9 @@ def results_dir(session: Session, out: Path | None) -> Path:
     return Path(out) if out is not None else session.path / "results"
 
 
+STAGE_FAILED = 7  # exit code of a run whose non-essential stage failed (docs/cli.md)
+
+
 def _writable(out: Path, default: bool) -> None:
     """Create the results folder; an InputError naming it (and --out, for the default one) if it cannot be written."""
     try:
@@ -52,9 +55,15 @@ def _writable(out: Path, default: bool) -> None:
 
 
 def run(session_path: Path, out: Path | None, from_stage: str | None = None, only: str | None = None) -> int:
-    """Run the stages of one session and log a summary; returns the exit code."""
+    """Run the stages of one session and log a summary; returns the exit code: 0, or STAGE_FAILED when a
+    non-essential stage failed (the others ran; its output is missing), so a script sees it."""
     summary = run_session(session_path, out, from_stage=from_stage, only=only)
     _log_summary(summary)
+    failed = [s["name"] for s in summary["stages"] if s["status"] == "failed"]
+    if failed:
+        log.error("%s: stage(s) %s failed (the summary says why); their outputs are missing",
+                  summary["results"], ", ".join(failed))
+        return STAGE_FAILED
     return 0
 
 

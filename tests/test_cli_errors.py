@@ -225,6 +225,20 @@ def test_garbled_rows_in_platform_log_are_dropped(case, capsys):
     assert "platform.csv: 1 garbled or non-finite rows dropped (first at data row 50)" in err
 
 
+def test_a_failed_stage_is_an_exit_code_not_a_silent_zero(case, capsys, monkeypatch):
+    """A non-essential stage that fails (here the recording, by a bug) leaves the others' outputs and the
+    run's code is 7, so a script does not take the missing recording for done (an outside check's runs
+    exited 0 with two stages failed)."""
+    def broken(*_):
+        raise RuntimeError("boom")
+    monkeypatch.setattr("pipeline.rerun_log.write_recording", broken)
+    code, err = _cli(capsys, "run", *case, "--from", "recording")
+    failed = next(line for line in err.splitlines() if line.startswith("ERROR"))
+    assert code == 7 and "recording failed (the summary says why)" in failed  # (this short case has no budget either)
+    assert "internal error: RuntimeError: boom" in err
+    assert "Traceback" not in err and (case[1] / "report.html").exists()
+
+
 def test_unusable_platform_log(case, capsys):
     (case[0] / "platform.csv").write_bytes(os.urandom(300).replace(b"\n", b" "))
     assert_fails(capsys, *case, "align", 4, "platform.csv")
