@@ -20,8 +20,8 @@ from pipeline.errors import StageError
 from pipeline.log_once import warn_once
 from pipeline.model.geometry import rig_points
 from pipeline.platform_log import PlatformLog
-from pipeline.reconstruct_inputs import (Timeline, build_timeline, clock_std, measurement_rows, platform_pose,
-                                         pivot_is_observable, pixel_noise_guess, usable_alignment)
+from pipeline.reconstruct_inputs import (Timeline, build_timeline, clock_std, measurement_rows, pivot_is_observable,
+                                         pixel_noise_guess, platform_pose, unbridged_angles, usable_alignment)
 from pipeline.reconstruct_bias import (SLOW_ERROR_PRIOR_PX, predicted_pixels, slow_error_sigmas, slow_error_std,
                                       slow_residuals, stacked)
 from pipeline.reconstruct_std import (board_corners, camera_gains, parameter_cov, pixel_covariances,
@@ -357,12 +357,14 @@ def _results(timeline: Timeline, xs, std, std_parts, A_nom, layout: StateLayout,
                   "be trusted: their angles are left empty (NaN, status bridged)", int(off_log.sum()), first, last)
         for arr in (q, q_std, q_filter, *q_parts):
             arr[off_log] = np.nan
+    for rows, cols in unbridged_angles(timeline, session, layout.n_angles):
+        for arr in (q, q_std, q_filter, *q_parts):
+            arr[np.ix_(rows, cols)] = np.nan
     A = A_nom[e] + (x[:, layout.offset] if layout.pivot else 0.0)
     M, K = rig_points(A, np.nan_to_num(q), rig.main_cable_m, rig.link_cable_m if has_payload else None)
     angles = pd.DataFrame(np.column_stack([timeline.grid_t, np.degrees(q), np.degrees(q_std)]),
                           columns=CONTRACT_COLUMNS[:-1])
-    angles["status"] = np.where(_measured_frames(timeline, session.frame_interval_s) & ~off_log,
-                                "measured", "bridged")
+    angles["status"] = np.where(timeline.seen_rows(session.frame_interval_s) & ~off_log, "measured", "bridged")
     angles[FILTER_STD_COLUMNS] = np.degrees(q_filter)
     for columns, q_part in zip(PART_STD_COLUMNS, q_parts):
         angles[columns] = np.degrees(q_part)
@@ -388,13 +390,3 @@ def _warn_poorly_seen(angles: pd.DataFrame, n_cameras: int) -> None:
         hint = "its line of sight runs along the swing" if n_cameras == 1 else "the cameras see it from similar directions"
         warn_once(log, ("poorly seen", *(p.split()[0] for p in poor)), "reconstruct: the cameras barely see %s (rms std, deg; %s): add a "
                   "camera looking across that swing, or view the rig from higher up", ", ".join(poor), hint)
-
-
-def _measured_frames(timeline: Timeline, frame_interval_s: float) -> np.ndarray:
-    """(N,) bool: some camera saw the hook or the payload (status ok) at this grid row's time, the
-    contract's "measured", whether or not the filter then gated the pixels as outliers."""
-    seen = np.zeros(len(timeline.grid_k), bool)
-    for g in timeline.groups:
-        if (g.roles < 2).any():
-            seen[timeline.grid_row(g.event, frame_interval_s)] = True
-    return seen

@@ -13,6 +13,8 @@ import pandas as pd
 from scipy.interpolate import CubicSpline
 
 from pipeline.log_once import warn_once
+from pipeline.model import params_from_session
+from pipeline.model.metrics import natural_frequencies
 from pipeline.model.geometry import ship_to_world
 from pipeline.platform_log import PlatformLog, platform_time
 from pipeline.session import Session
@@ -27,6 +29,10 @@ FILL_TOLERANCE_DEG = 0.05
 # the spline through the log rings on past an untrusted fill's kink at its ends: samples left out beside it
 SPLINE_RINGING_SAMPLES = 3
 _TIME_DECIMALS = 7  # measurement and grid times closer than 0.1 us are one filter event
+# a marker unseen by every camera for longer than this share of the rig's fastest swing period leaves its
+# angles empty there: on an outside check's rig (fastest period 0.877 s) the filter bridged a payload hidden
+# for 0.5 / 0.7 / 0.8 s to 0.27 / 0.41 / 0.23 deg rms (std 0.18 / 0.32 / 0.39), for 1 s to 4.4 deg (std 0.65)
+MAX_BRIDGE_PERIODS = 1.0
 
 
 @dataclass
@@ -43,6 +49,44 @@ class Timeline:
     def grid_row(self, event: int, frame_interval_s: float) -> int:
         """The grid row nearest to an event's time."""
         return int(nominal_k(self.times[event], frame_interval_s)) - int(self.grid_k[0])
+
+    def seen_rows(self, frame_interval_s: float, roles: tuple[int, ...] = (0, 1)) -> np.ndarray:
+        """(N,) bool: some camera saw one of the markers ``roles`` (status ok) at this grid row's time; with
+        the hook and payload, the contract's "measured", whether or not the filter then gated the pixels."""
+        seen = np.zeros(len(self.grid_k), bool)
+        for g in self.groups:
+            if np.isin(g.roles, roles).any():
+                seen[self.grid_row(g.event, frame_interval_s)] = True
+        return seen
+
+    def unbridged_rows(self, frame_interval_s: float, role: int, max_s: float) -> np.ndarray:
+        """(N,) bool: grid rows inside a stretch of more than max_s in which no camera saw the marker
+        ``role`` (the record's ends count as its edges); none when it was never seen (a single pendulum)."""
+        seen_t = self.grid_t[self.seen_rows(frame_interval_s, (role,))]
+        if seen_t.size == 0:
+            return np.zeros(len(self.grid_t), bool)
+        edges = np.r_[self.grid_t[0] - frame_interval_s, seen_t, self.grid_t[-1] + frame_interval_s]
+        long = np.flatnonzero(np.diff(edges) - frame_interval_s > max_s)  # the unseen time between two sightings
+        return np.any([(self.grid_t > edges[i]) & (self.grid_t < edges[i + 1]) for i in long], axis=0) \
+            if long.size else np.zeros(len(self.grid_t), bool)
+
+
+def unbridged_angles(timeline: Timeline, session: Session, n_angles: int) -> list[tuple[np.ndarray, list[int]]]:
+    """(grid rows (N,) bool, angle columns) where a marker stayed unseen beyond MAX_BRIDGE_PERIODS of the rig's
+    fastest swing, each warned of: the hook's stretches empty all the angles (the payload is measured from
+    it), the payload's its own."""
+    max_s = MAX_BRIDGE_PERIODS * 2 * np.pi / max(np.max(w) for w in natural_frequencies(params_from_session(session)).values())
+    out = []
+    for role, cols in ((0, list(range(n_angles))), (1, [2, 3] if n_angles == 4 else [])):
+        rows = timeline.unbridged_rows(session.frame_interval_s, role, max_s)
+        if cols and rows.any():
+            t = timeline.grid_t[rows]
+            warn_once(log, ("unbridged", str(session.path), role, round(t[0], 3)),
+                      "reconstruct: the %s was seen by no camera for more than %.2f s (%d frame times from %.3f to "
+                      "%.3f s): its angles are left empty there, beyond what the filter can bridge",
+                      ROLES[role], max_s, int(rows.sum()), t[0], t[-1])
+            out.append((rows, cols))
+    return out
 
 
 def nominal_k(t_s, frame_interval_s: float):

@@ -116,6 +116,7 @@ def run_filter(setup: FilterSetup, q_angle: float, q_pivot: float, stop: int | N
     model = _transition_cache(setup.layout, q_angle, q_pivot)
     start = setup.start_event
     gated_in_a_row, last_ok = {}, setup.times[min(start, E - 1)]  # role -> its camera frames gated since it last passed
+    role_ok = {}  # role -> when that marker was last accepted
     for e in range(E):
         if 0 < e <= start:
             run.Fs[e - 1], run.Qs[e - 1] = np.eye(n), np.zeros((n, n))
@@ -128,11 +129,15 @@ def run_filter(setup: FilterSetup, q_angle: float, q_pivot: float, stop: int | N
             # unscented transform no longer approximates the projection: restart from the pixels
             # (the smoother still bridges the gap from both sides). A time criterion, not a std
             # one: an angle a single camera barely sees keeps a wide std legitimately.
-            x, P = _restart_if(setup.times[e] - last_ok > setup.reinit_gap_s, setup, g, x, P, run)
+            # Per marker too, when it returns: a payload hidden for 1 s while the hook passed ran its angles
+            # to 113 deg, its return was gated, and the frames after it stood 5 deg off (an outside check)
+            unseen = max((setup.times[e] - role_ok.get(int(r), last_ok) for r in g.roles), default=0.0)
+            x, P = _restart_if(max(setup.times[e] - last_ok, unseen) > setup.reinit_gap_s, setup, g, x, P, run)
             x, P = _update(setup, x, P, g, run, e >= burn_in)
             accepted = run.accepted[g.index]
             if accepted.any():
                 last_ok = setup.times[e]
+            role_ok.update({int(r): setup.times[e] for r, a in zip(g.roles, accepted) if a})
             gated_in_a_row.update({int(r): 0 if a else gated_in_a_row.get(int(r), 0) + 1
                                    for r, a in zip(g.roles, accepted)})
             # a marker gated in every camera for a while: the state is on a wrong branch (one camera

@@ -133,6 +133,31 @@ def test_gap_is_bridged_with_growing_std(tmp_path):
     assert np.all(np.abs(err[in_gap]) <= 3 * rec.angles[STD_COLS].to_numpy()[in_gap] + 1e-6)
 
 
+def test_a_payload_hidden_too_long_is_left_empty_and_a_short_hide_bridged(tmp_path, caplog):
+    """The payload hidden from both cameras while the hook passes (an outside check: 1 s hidden ran theta2 to
+    113 deg with a std of 1.5, and its return was gated). Beyond one fastest swing period (0.88 s for L1 = 1,
+    L2 = 0.5 m) its angles are left empty; a 0.5 s hide is bridged within its std, and the frames after
+    either return are measured again at once (the marker's own gap restarts the filter on its return)."""
+    session = make_session(tmp_path / "s")
+    cals = two_cameras()
+    tracks, truth, _ = synth_tracks(session, cals, SynthConfig(duration_s=10.0, outlier_rate=0.0, drop_rate=0.0,
+                                                               seed=5))
+    t_row = tracks["t_s"].to_numpy()
+    payload = tracks["marker"] == "load"  # the fixture's payload marker
+    hidden = payload & (((t_row >= 3.0) & (t_row < 4.2)) | ((t_row >= 6.0) & (t_row < 6.5)))
+    with caplog.at_level(logging.WARNING):
+        rec = reconstruct_exact(session, tracks[~hidden], cals)
+    t = rec.angles["t_s"].to_numpy()
+    err, std = angle_errors(rec.angles, truth), rec.angles[STD_COLS].to_numpy()[: len(truth)]
+    long, short, after = (t >= 3.0) & (t < 4.2), (t >= 6.0) & (t < 6.5), (t >= 4.2) & (t < 4.5)
+    assert np.isnan(err[long[: len(err)]][:, 2:]).all() and np.isfinite(err[long[: len(err)]][:, :2]).all()
+    assert "the payload was seen by no camera for more than 0.88 s" in caplog.text
+    for rows in (short, after):
+        rows = rows[: len(err)]
+        assert np.isfinite(err[rows]).all() and np.all(np.abs(err[rows]) <= 3 * std[rows] + 1e-6)
+    assert (rec.angles["status"] == "measured").all()  # the hook was seen throughout
+
+
 def test_single_pendulum_has_nan_payload_angles(tmp_path):
     session = make_session(tmp_path / "s", double=False)
     cals = two_cameras()
