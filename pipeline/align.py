@@ -108,9 +108,16 @@ def estimate_alignment(session, tracks: pd.DataFrame, calibrations: dict[str, Ca
         result, _ = _refine(on_intra, platform_log, coarse, cfg.drift_ppm)
     if any(mixes_intra_and_predicted(tr.picture) for tr in platform_tracks):
         result = _with_intra_lag(result)
-    result.extra.update(covers=covered == span, covered_s=list(covered))
+    t_mid = result.extra["t_mid_s"]
+    result.extra.update(covers=covered == span, covered_s=list(covered),
+                        clock_difference_mid_s=result.offset_s + result.drift_ppm * 1e-6 * t_mid)
     log.info("alignment: offset %.4f +- %.4f s, drift %.1f +- %.1f ppm, quality %.2f", result.offset_s,
              result.offset_std_s, result.drift_ppm, result.drift_std_ppm, result.quality)
+    if result.offset_std_s > 10 * result.extra["offset_std_mid_s"]:  # a clock counting from far away (Unix time)
+        log.info("alignment: offset_s refers to camera time 0, %.4g s from the record, where the drift's std makes "
+                 "it %.3g s uncertain; at the record's middle (t_mid_s %.6f) t_platform - t_camera = %.6f +- %.6f s "
+                 "(alignment.json clock_difference_mid_s, offset_std_mid_s)", t_mid, result.offset_std_s, t_mid,
+                 result.extra["clock_difference_mid_s"], result.extra["offset_std_mid_s"])
     return result
 
 

@@ -75,7 +75,8 @@ def unbridged_angles(timeline: Timeline, session: Session, n_angles: int) -> lis
     """(grid rows (N,) bool, angle columns) where a marker stayed unseen beyond MAX_BRIDGE_PERIODS of the rig's
     fastest swing, each warned of: the hook's stretches empty all the angles (the payload is measured from
     it), the payload's its own."""
-    max_s = MAX_BRIDGE_PERIODS * 2 * np.pi / max(np.max(w) for w in natural_frequencies(params_from_session(session)).values())
+    fastest_w = max(np.max(w) for w in natural_frequencies(params_from_session(session)).values())
+    max_s = MAX_BRIDGE_PERIODS * 2 * np.pi / fastest_w
     out = []
     for role, cols in ((0, list(range(n_angles))), (1, [2, 3] if n_angles == 4 else [])):
         rows = timeline.unbridged_rows(session.frame_interval_s, role, max_s)

@@ -113,6 +113,21 @@ def test_log_shorter_than_the_video_says_so_first(tmp_path):
         estimate_alignment(session, tracks, {"cam0": synth.camera()}, plog)
 
 
+def test_clocks_counting_unix_time_give_the_clock_difference_at_the_record(tmp_path, caplog):
+    """Camera and log on Unix time (t ~ 1.8e9 s, an outside check): offset_s refers to camera time 0, where
+    the drift's std makes it hours uncertain; the extension clock_difference_mid_s is the usable number."""
+    epoch = 1.8e9
+    session = synth.write_session(tmp_path)
+    synth.platform_log_frame(epoch - 5.0, epoch + 40.0).to_csv(tmp_path / "platform.csv", index=False)
+    tracks = synth.platform_tracks(epoch + np.arange(0.0, 30.0, synth.FRAME_S), OFFSET_S, 0.0)
+    with caplog.at_level(logging.INFO):
+        out = estimate_alignment(session, tracks, {"cam0": synth.camera()},
+                                 read_platform_log(tmp_path / "platform.csv")).to_json()
+    assert out["offset_std_s"] > 100.0 and abs(out["clock_difference_mid_s"] - OFFSET_S) < 2e-3
+    assert abs(out["clock_difference_mid_s"] - OFFSET_S) < 3 * out["offset_std_mid_s"] + 1e-4
+    assert "offset_s refers to camera time 0" in caplog.text
+
+
 def test_log_covering_most_of_the_video_warns_and_aligns(tmp_path, caplog):
     session, tracks, plog = _setup(tmp_path, log_span=(-5.0, OFFSET_S + 28.5))
     with caplog.at_level(logging.WARNING):
