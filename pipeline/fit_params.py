@@ -17,7 +17,7 @@ import numpy as np
 
 from pipeline.errors import SessionError
 from pipeline.model import ModelParams
-from pipeline.session import ANGLES
+from pipeline.session import ANGLES, Fit
 
 log = logging.getLogger(__name__)
 
@@ -82,8 +82,10 @@ def free_parameters(session, table: list[Parameter], has_log: bool) -> list[Para
         fixed_why.update(dict.fromkeys(("antiswing.k_l", "antiswing.pretension_n"), "antiswing is disabled"))
     if not has_log:
         fixed_why["fit.time_offset_s"] = "there is no platform log"
+    # the default free list (no [fit] free) names k_l for every rig: a free swing's fixed k_l is no news
+    level = logging.INFO if tuple(session.fit.free) == Fit().free else logging.WARNING
     for name in sorted(free & set(fixed_why)):
-        log.warning("%s: fit.free: %s stays fixed because %s", session.toml_path, name, fixed_why[name])
+        log.log(level, "%s: fit.free: %s stays fixed because %s", session.toml_path, name, fixed_why[name])
     free -= set(fixed_why)
     return [replace(p, free=p.name in free) for p in table]
 

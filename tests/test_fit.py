@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 
@@ -16,7 +17,7 @@ from pipeline.fit_data import FitData, covered
 from pipeline.io_utils import write_json_atomic
 from pipeline.model import log_motion, params_from_session, sinusoidal_motion, still_motion
 from pipeline.platform_log import read_platform_log
-from pipeline.session import ANGLES
+from pipeline.session import ANGLES, Fit
 
 TRUTH = {"antiswing.k_l": 0.5, "rig.damping.theta1_n_m_s": 2.0, "rig.damping.psi1_n_m_s": 2.0,
          "rig.damping.theta2_n_m_s": 0.5, "rig.damping.psi2_n_m_s": 0.5}
@@ -103,13 +104,18 @@ def test_fit_driven_by_the_aligned_log_finds_a_residual_offset(tmp_path):
 
 def test_free_swing_single_pendulum_keeps_k_l_fixed(tmp_path, caplog):
     free_swing = "[rig.damping]\ntheta1_n_m_s = {c}\npsi1_n_m_s = {c}\n"
-    truth_s, guess_s = _sessions(tmp_path, '["damping", "k_l", "initial_state"]', free_swing.format(c=3.0),
+    # k_l named in [fit] free by the user (here first): a warning; by the default list only: said at INFO
+    truth_s, guess_s = _sessions(tmp_path, '["k_l", "damping", "initial_state"]', free_swing.format(c=3.0),
                                  free_swing.format(c=1.0), double=False)
     t = np.arange(0.0, 20.0, synth.FRAME_S)
     aligned = synth.measured_angles(params_from_session(truth_s), still_motion(), [8, 5, 0, 0], [0, 3, 0, 0], t)
     with caplog.at_level(logging.WARNING):
         out = fit_session(guess_s, aligned, None, None).to_json()
     assert "antiswing.k_l stays fixed because antiswing is disabled" in caplog.text
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        fit_session(dataclasses.replace(guess_s, fit=Fit()), aligned, None, None)
+    assert "stays fixed" not in caplog.text
     par = out["parameters"]
     assert par["antiswing.k_l"]["free"] is False and "rig.damping.theta2_n_m_s" not in par
     assert par["rig.damping.theta1_n_m_s"]["value"] == pytest.approx(3.0, rel=0.2)
