@@ -98,7 +98,7 @@ def coarse_offset(tracks: list[_Track], platform_log: PlatformLog, centre_s: flo
                 raise DataError(f"{platform_log.label()}: the platform log spans {log_s:.2f} s, the video "
                                 f"{video[1] - video[0]:.2f} s, so no clock offset lets it cover "
                                 f"{100 * MIN_COVER:.0f} % of the video; at the offset that covers most: "
-                                f"{str(exc).split(': ', 1)[1]}") from None
+                                f"{str(exc).removeprefix(platform_log.label() + ': ')}") from None
         return StageError(f"{platform_log.label()}: {message}")
 
     if not valid.any():

@@ -115,8 +115,8 @@ def run_filter(setup: FilterSetup, q_angle: float, q_pivot: float, stop: int | N
     x, P = setup.x0.copy(), setup.P0.copy()
     model = _transition_cache(setup.layout, q_angle, q_pivot)
     start = setup.start_event
-    gated_in_a_row, last_ok = {}, setup.times[min(start, E - 1)]  # role -> its camera frames gated since it last passed
-    role_ok = {}  # role -> when that marker was last accepted
+    gated_in_a_row = {}  # role -> its camera frames gated since it last passed
+    first, last_ok = setup.times[min(start, E - 1)], {}  # role -> when that marker was last accepted
     for e in range(E):
         if 0 < e <= start:
             run.Fs[e - 1], run.Qs[e - 1] = np.eye(n), np.zeros((n, n))
@@ -131,13 +131,12 @@ def run_filter(setup: FilterSetup, q_angle: float, q_pivot: float, stop: int | N
             # one: an angle a single camera barely sees keeps a wide std legitimately.
             # Per marker too, when it returns: a payload hidden for 1 s while the hook passed ran its angles
             # to 113 deg, its return was gated, and the frames after it stood 5 deg off (an outside check)
-            unseen = max((setup.times[e] - role_ok.get(int(r), last_ok) for r in g.roles), default=0.0)
-            x, P = _restart_if(max(setup.times[e] - last_ok, unseen) > setup.reinit_gap_s, setup, g, x, P, run)
+            any_ok = max(last_ok.values(), default=first)  # a marker never accepted yet: the last of any
+            unseen = max((setup.times[e] - last_ok.get(int(r), any_ok) for r in g.roles), default=0.0)
+            x, P = _restart_if(unseen > setup.reinit_gap_s, setup, g, x, P, run)
             x, P = _update(setup, x, P, g, run, e >= burn_in)
             accepted = run.accepted[g.index]
-            if accepted.any():
-                last_ok = setup.times[e]
-            role_ok.update({int(r): setup.times[e] for r, a in zip(g.roles, accepted) if a})
+            last_ok.update({int(r): setup.times[e] for r, a in zip(g.roles, accepted) if a})
             gated_in_a_row.update({int(r): 0 if a else gated_in_a_row.get(int(r), 0) + 1
                                    for r, a in zip(g.roles, accepted)})
             # a marker gated in every camera for a while: the state is on a wrong branch (one camera
