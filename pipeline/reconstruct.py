@@ -326,6 +326,12 @@ def _warn_unstated(calibrations: dict[str, CameraCalibration], boards: list) -> 
             key = ("unstated", camera, str(cal.rms_px), *np.round(np.r_[cal.rvec, cal.tvec], 9), *unknown)
             warn_once(log, key, "camera '%s': its calibration states no uncertainty of its %s: the angles' std "
                       "leaves that error out", camera, " nor of its ".join(unknown))
+        refined = cal.extra.get("refinement") or {}
+        if board is not None and refined.get("applied"):  # an outside check: std 0.1 deg, errors 0.003-0.012
+            warn_once(log, ("refined", camera, refined.get("rotation_change_deg")),
+                      "camera '%s': its world pose was refined on the rig's markers (%.2f deg); the std's calibration "
+                      "share still takes the world board's pose covariance, so it may be cautious", camera,
+                      refined.get("rotation_change_deg", 0.0))
 
 
 def _results(timeline: Timeline, xs, std, std_parts, A_nom, layout: StateLayout, session, has_payload, pose,

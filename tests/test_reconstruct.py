@@ -158,6 +158,18 @@ def test_a_payload_hidden_too_long_is_left_empty_and_a_short_hide_bridged(tmp_pa
     assert (rec.angles["status"] == "measured").all()  # the hook was seen throughout
 
 
+def test_a_refined_pose_is_named_as_a_cautious_calibration_share(caplog):
+    """The refined world pose keeps the board's pose covariance in the std: said, so that an engineer reading
+    a std of 0.1 deg against errors of 0.01 (an outside check's board-image session) knows why."""
+    from pipeline.reconstruct import _warn_unstated
+    refinement = {"refinement": {"applied": True, "rotation_change_deg": 0.19}}
+    cal = dataclasses.replace(two_cameras()["cam0"], extra=refinement)
+    with caplog.at_level(logging.WARNING):
+        _warn_unstated({"cam0": cal}, [np.zeros((54, 3))])
+        _warn_unstated({"cam0": dataclasses.replace(cal, extra={})}, [np.zeros((54, 3))])
+    assert caplog.text.count("its world pose was refined on the rig's markers (0.19 deg)") == 1
+
+
 def test_single_pendulum_has_nan_payload_angles(tmp_path):
     session = make_session(tmp_path / "s", double=False)
     cals = two_cameras()
