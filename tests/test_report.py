@@ -93,6 +93,13 @@ def test_a_settling_time_in_the_records_last_window_is_marked():
     assert np.isnan(_settling(float("nan"), angles))
 
 
+def test_printed_pages_carry_the_session_and_page_numbers(report):
+    from pipeline.report import _css_string
+    _, text = report
+    assert '@bottom-left { content: "fake: model-validation report, ' in text and 'counter(pages)' in text
+    assert _css_string('run "3" \\ </style>') == 'run \\"3\\" \\\\ \\3c /style>'  # cannot end the string or the style
+
+
 def test_values_are_shown_to_their_std():
     assert pm(0.49953, 0.00095) == ("0.49953", "0.00095")
     assert pm(0.49953, 0.0042) == ("0.4995", "0.0042")

@@ -24,6 +24,11 @@ log = logging.getLogger(__name__)
 _TEMPLATE = Template((Path(__file__).with_name("template.html")).read_text(encoding="utf-8"))
 
 
+def _css_string(text: str) -> str:
+    """text as the inside of a CSS string in the inline style (quotes, backslashes and tags made harmless)."""
+    return text.replace("\\", "\\\\").replace('"', '\\"').replace("<", "\\3c ")
+
+
 def _version() -> str:
     """The pipeline's installed version, for tracing a report to the code that made it."""
     try:
@@ -40,10 +45,12 @@ def write_report(session: Session, results_dir: Path, path: Path) -> None:
         key, title, content = build(session, res)
         toc.append(f'<li><a href="#{key}">{html.escape(title)}</a></li>')
         body.append(f'<section id="{key}"><h2>{html.escape(title)}</h2>{content}</section>')
+    generated = datetime.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z")
     page = _TEMPLATE.substitute(
         title=html.escape(f"Double-pendulum anti-swing rig — {session.name}"),
-        generated=datetime.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
+        generated=generated,
         results=html.escape(str(Path(results_dir).resolve())), version=html.escape(_version()), toc="".join(toc),
+        footer=_css_string(f"{session.name}: model-validation report, {generated}"),
         body="\n".join(body))
     write_text_atomic(path, page)
     log.info("report written to %s (%.1f kB)", path, len(page) / 1e3)
