@@ -24,6 +24,7 @@ from scipy.optimize import least_squares
 from scipy.sparse import lil_matrix
 
 from calibration.io import CameraCalibration
+from calibration.refine_cov import refined_pose_covariances
 from calibration.refine_problem import Problem, build_problem
 from pipeline.model.geometry import rig_points
 from pipeline.platform_log import PlatformLog, read_platform_log
@@ -75,10 +76,10 @@ def refine_extrinsics(session: Session, tracks: pd.DataFrame, calibrations: dict
         return _unchanged(calibrations, "skipped", reason)
     try:
         before, q_fixed = _solve_angles(prob)
-        x, cost = _solve_all(prob, q_fixed)
+        x, cost, jac = _solve_all(prob, q_fixed)
     except (ValueError, np.linalg.LinAlgError) as exc:
         return _unchanged(calibrations, "failed", f"least squares failed: {exc}")
-    return _result(prob, calibrations, x, before, cost)
+    return _result(prob, calibrations, x, before, cost, jac)
 
 
 def _log_unchanged(status: str, reason: str) -> None:
@@ -179,14 +180,14 @@ def _solve_angles(prob: Problem) -> tuple[np.ndarray, np.ndarray]:
     return _camera_rms(prob, prob.base, q)[0], q
 
 
-def _solve_all(prob: Problem, q: np.ndarray) -> tuple[np.ndarray, float]:
-    """Pose deltas and angles together; returns the parameters and the final cost."""
+def _solve_all(prob: Problem, q: np.ndarray) -> tuple[np.ndarray, float, object]:
+    """Pose deltas and angles together; returns the parameters, the final cost and the Jacobian there."""
     x0 = np.concatenate([np.zeros(prob.n_pose), q.ravel()])
     sol = least_squares(_residuals, x0, args=(prob,), jac_sparsity=_sparsity(prob), x_scale="jac",
                         method="trf", max_nfev=MAX_EVALUATIONS)
     log.info("refine: %d parameters, %d residuals, cost %.4g -> %.4g in %d evaluations (%s)", len(x0),
              len(sol.fun), 0.5 * np.sum(_residuals(x0, prob) ** 2), sol.cost, sol.nfev, sol.message)
-    return sol.x, float(sol.cost)
+    return sol.x, float(sol.cost), sol.jac
 
 
 def _camera_rms(prob: Problem, cals: list[CameraCalibration], q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -216,7 +217,7 @@ def refinement_verdict(rot_deg: np.ndarray, shift_m: np.ndarray, before_px: np.n
     return "ok", ""
 
 
-def _result(prob: Problem, calibrations, x: np.ndarray, before: np.ndarray, cost: float) -> RefinementResult:
+def _result(prob: Problem, calibrations, x: np.ndarray, before: np.ndarray, cost: float, jac) -> RefinementResult:
     """Refined calibrations with their reports; a change beyond MAX_CHANGE keeps the board poses."""
     deltas, q = _unpack(x, prob)
     moved = [_moved(c, d) for c, d in zip(prob.base, deltas)]
@@ -230,6 +231,7 @@ def _result(prob: Problem, calibrations, x: np.ndarray, before: np.ndarray, cost
         _log_unchanged(status, reason)
     common = {"status": status, "reason": reason, "frames_used": len(prob.q0), "cost": cost,
               "loss": f"cauchy, scale {LOSS_SCALE_PX} px"}
+    covs = refined_pose_covariances(prob, x, jac, _residuals, _moved, TRACKER_BIAS_PX) if status == "ok" else None
     cals = {}
     for c, name in enumerate(prob.cameras):
         report = {**common, "applied": status == "ok", "rotation_change_deg": float(rot[c]),
@@ -238,6 +240,10 @@ def _result(prob: Problem, calibrations, x: np.ndarray, before: np.ndarray, cost
                   "observations": int(np.sum(prob.obs_cam == c)), "outliers": int(outliers[c]),
                   "pixel_sigma_px": float(prob.sigma[c]),
                   "prior": prob.priors[c].to_json()}
+        if covs is not None:  # what the angles' std and the error budget then take for this pose
+            own = covs[c][c]
+            report["pose_cov"], report["pose_intrinsics_cov"] = own[:, :6].tolist(), own[:, 6:].tolist()
+            report["cross_cov"] = {other: covs[c][d].tolist() for d, other in enumerate(prob.cameras) if d != c}
         cals[name] = _with_report(calibrations[name], report, deltas[c] if status == "ok" else None)
         log.info("refine %s (%s): rotation %.3f deg, centre %.4f m, rig image %.2f px, marker RMS %.3f -> %.3f px "
                  "(%d observations)", name, status, rot[c], shift[c], image[c], before[c], after[c],

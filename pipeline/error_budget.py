@@ -25,7 +25,7 @@ from pipeline.log_once import demoted
 from pipeline.platform_log import read_platform_log
 from pipeline.reconstruct import reconstruct
 from pipeline.reconstruct_inputs import measurement_rows, nominal_k, pixel_noise_guess
-from pipeline.reconstruct_std import board_corners, perturbed_calibration
+from pipeline.reconstruct_std import board_corners, perturbed_calibrations
 from pipeline.report.artifacts import Results, angle_matrix, load_results, platform_motion, residuals
 from pipeline.session import ANGLES, Session
 from pipeline.synth.render import Imaging
@@ -81,8 +81,7 @@ def _budget(session: Session, results_dir: Path, twin_duration_s: float, calibra
     e0, e_noise = run(session, exact_tracks(twin)), run(session, noisy())
     excess = lambda e, ref: {a: float(np.sqrt(max(0.0, e[a] ** 2 - ref[a] ** 2))) for a in ref}  # noqa: E731
     boards = {c: board_corners(session, c) for c in twin.calibrations}
-    cal_ms = [run(session, noisy(calibrations={c: perturbed_calibration(cal, rng, boards[c])
-                                               for c, cal in twin.calibrations.items()}))
+    cal_ms = [run(session, noisy(calibrations=perturbed_calibrations(twin.calibrations, rng, boards)))
               for _ in range(calibration_draws)]
     cal_mc = {a: calibration_rms([e[a] for e in cal_ms], e_noise[a]) for a in e0}
     cal_record, clock_record = record_std_rms(res.angles, "calib"), record_std_rms(res.angles, "timing")

@@ -24,7 +24,7 @@ from pipeline.reconstruct_inputs import (Timeline, build_timeline, clock_std, me
                                          pixel_noise_guess, platform_pose, unbridged_angles, usable_alignment)
 from pipeline.reconstruct_bias import (SLOW_ERROR_PRIOR_PX, predicted_pixels, slow_error_sigmas, slow_error_std,
                                       slow_residuals, stacked)
-from pipeline.reconstruct_std import (board_corners, camera_gains, parameter_cov, pixel_covariances,
+from pipeline.reconstruct_std import (board_corners, camera_gains, joint_parameter_cov, pixel_covariances,
                                       unstated_uncertainty)
 from pipeline.reconstruct_std import calibration_std as calibration_std_of
 from pipeline.reconstruct_std import log_noise_std, smoother_averaging, timing_std
@@ -148,8 +148,8 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
     e = timeline.grid_event
     covs = None
     if calibration_std:
-        boards = [board_corners(session, c) for c in cameras]
-        covs = [parameter_cov(calibrations[c], b) for c, b in zip(cameras, boards)]
+        boards = {c: board_corners(session, c) for c in cameras}
+        covs = joint_parameter_cov({c: calibrations[c] for c in cameras}, boards)
         _warn_unstated(calibrations, boards)
     cam_roles = [np.unique(rows.loc[rows["cam"] == c, "role"].to_numpy()) for c in range(len(cameras))]
     # hook, payload, and the pivot where its offset is a state (its pixels then take up the calibration
@@ -178,8 +178,8 @@ def _systematic_std(h: MarkerProjector, x, A, cam_roles: list[np.ndarray], sigma
     with. inter_frame (video predicting pictures from earlier ones): the slow errors are at least SLOW_ERROR_PRIOR_PX,
     and std_codec = sqrt(CODEC_ERROR_OVER_FILTER_STD^2 - 1) filter_std (N, n_angles), the smoother's own std."""
     gains = camera_gains(h, x, A, cam_roles, sigma_px)
-    pixel_covs = pixel_covariances(h, x, A, cam_roles, covs) if covs is not None else None
-    H, G, C = stacked(gains, pixel_covs)
+    C = pixel_covariances(h, x, A, cam_roles, covs) if covs is not None else None
+    H, G = stacked(gains)
     groups = np.concatenate([np.repeat(roles == 2, 2) for roles in cam_roles if len(roles)]).astype(int)  # pivot: 1
     measured = slow_error_sigmas(*slow, H, G, C, groups)
     sigma_b = np.full(groups.max() + 1, SLOW_ERROR_PRIOR_PX) if measured is None else measured
@@ -190,7 +190,7 @@ def _systematic_std(h: MarkerProjector, x, A, cam_roles: list[np.ndarray], sigma
     added = np.maximum(added, SLOW_ERROR_PRIOR_PX) if inter_frame else added
     n_angles = h.layout.n_angles
     std_slow = slow_error_std(G, added[groups])[:, :n_angles]
-    std_calib = calibration_std_of(gains, pixel_covs, n_angles) if covs is not None else np.zeros_like(std_slow)
+    std_calib = calibration_std_of(G, C, n_angles) if C is not None else np.zeros_like(std_slow)
     std_timing, std_log = np.zeros_like(std_slow), np.zeros_like(std_slow)
     if pose:
         std_timing = timing_std(h, x, A, pose.suspension_rate(A_S, t), cam_roles, gains, clock_std(alignment, t))
@@ -317,21 +317,15 @@ def _initial_state(q: np.ndarray, spread: np.ndarray, layout: StateLayout,
     return x0, np.diag(std**2)
 
 
-def _warn_unstated(calibrations: dict[str, CameraCalibration], boards: list) -> None:
+def _warn_unstated(calibrations: dict[str, CameraCalibration], boards: dict[str, np.ndarray | None]) -> None:
     """One warning per calibration whose uncertainty is partly unknown (so left out of the std)."""
-    for (camera, cal), board in zip(calibrations.items(), boards):
-        unknown = unstated_uncertainty(cal, board)
+    for camera, cal in calibrations.items():
+        unknown = unstated_uncertainty(cal, boards.get(camera))
         if unknown:  # keyed by the calibration itself: the error budget's twins reconstruct with it again
             # (rms_px as text: an unknown RMS is NaN, which equals nothing, so it had warned every time)
             key = ("unstated", camera, str(cal.rms_px), *np.round(np.r_[cal.rvec, cal.tvec], 9), *unknown)
             warn_once(log, key, "camera '%s': its calibration states no uncertainty of its %s: the angles' std "
                       "leaves that error out", camera, " nor of its ".join(unknown))
-        refined = cal.extra.get("refinement") or {}
-        if board is not None and refined.get("applied"):  # an outside check: std 0.1 deg, errors 0.003-0.012
-            warn_once(log, ("refined", camera, refined.get("rotation_change_deg")),
-                      "camera '%s': its world pose was refined on the rig's markers (%.2f deg); the std's calibration "
-                      "share still takes the world board's pose covariance, so it may be cautious", camera,
-                      refined.get("rotation_change_deg", 0.0))
 
 
 def _results(timeline: Timeline, xs, std, std_parts, A_nom, layout: StateLayout, session, has_payload, pose,

@@ -113,19 +113,9 @@ def slow_error_sigmas(rbar: np.ndarray, white: np.ndarray, H: np.ndarray, G: np.
     return np.sqrt(nnls(a, excess)[0])
 
 
-def stacked(gains: list[tuple[int, np.ndarray, np.ndarray]], pixel_covs: dict[int, np.ndarray] | None):
-    """H (N, m, a), G (N, a, m) and the block-diagonal C (N, m, m) or None, over the gains' cameras in order."""
-    H = np.concatenate([Hc for _, _, Hc in gains], axis=1)
-    G = np.concatenate([Gc for _, Gc, _ in gains], axis=2)
-    if pixel_covs is None:
-        return H, G, None
-    C = np.zeros((H.shape[0], H.shape[1], H.shape[1]))
-    start = 0
-    for c, Gc, _ in gains:
-        m = Gc.shape[2]
-        C[:, start:start + m, start:start + m] = pixel_covs[c]
-        start += m
-    return H, G, C
+def stacked(gains: list[tuple[int, np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """H (N, m, a) and G (N, a, m) over the gains' cameras in order."""
+    return (np.concatenate([Hc for _, _, Hc in gains], axis=1), np.concatenate([Gc for _, Gc, _ in gains], axis=2))
 
 
 def slow_error_std(G: np.ndarray, sigma_b: float | np.ndarray) -> np.ndarray:

@@ -63,7 +63,7 @@ def _projection_jacobian(cal: CameraCalibration, points_W: np.ndarray) -> np.nda
     return J[:, :15]
 
 
-def _intrinsics_cov(cal: CameraCalibration) -> np.ndarray:
+def intrinsics_cov(cal: CameraCalibration) -> np.ndarray:
     """Covariance (9, 9) of fx fy cx cy k1 k2 p1 p2 k3 as the file states it: the quality report's
     full covariance, else its std (focal and centre; the distortion then taken as known), else 0.
 
@@ -92,6 +92,15 @@ def _stated_pose_cov(cal: CameraCalibration) -> np.ndarray:
     return np.zeros((6, 6))
 
 
+def _refined_pose_cov(cal: CameraCalibration) -> tuple[np.ndarray, np.ndarray] | None:
+    """(pose (6, 6), pose-intrinsics (6, 9)) covariance of a pose the refine stage moved, else None."""
+    refined = cal.extra.get("refinement") or {}
+    cov, cross = refined.get("pose_cov"), refined.get("pose_intrinsics_cov")
+    if not refined.get("applied") or np.shape(cov) != (6, 6) or np.shape(cross) != (6, 9):
+        return None
+    return np.asarray(cov, float), np.asarray(cross, float)
+
+
 def _exact(cal: CameraCalibration) -> bool:
     """A calibration stating rms_px = 0 and no parameter std or covariance: exact (synthetic)."""
     quality = cal.extra.get("quality") or {}
@@ -102,8 +111,8 @@ def unstated_uncertainty(cal: CameraCalibration, board_W: np.ndarray | None) -> 
     """What of the calibration's uncertainty is unknown, so left out of the std: [], or names."""
     if _exact(cal):
         return []
-    missing = [] if _intrinsics_cov(cal).any() else ["intrinsics (quality.cov or quality.std)"]
-    if board_W is None and not _stated_pose_cov(cal).any():
+    missing = [] if intrinsics_cov(cal).any() else ["intrinsics (quality.cov or quality.std)"]
+    if board_W is None and not _stated_pose_cov(cal).any() and _refined_pose_cov(cal) is None:
         missing.append("world pose (quality.pose_cov or quality.pose_std)")
     return missing
 
@@ -114,18 +123,23 @@ def parameter_cov(cal: CameraCalibration, board_W: np.ndarray | None) -> np.ndar
     board_W (B, 3): world corners of the board image that fixed the pose, or None.
     With a board: d pose = -M (J_bk d k + e + 1 s), M = (J_bp' J_bp)^-1 J_bp', e ~ N(0, sigma^2 I) the
     corners' white noise, s ~ N(0, BOARD_SHIFT_PX^2 I_2) a shift of the whole board image.
-    Without: the pose covariance the file states, else 0. Nothing is assumed that the
+    Without: the pose covariance the file states, else 0. A pose the refine stage moved: the
+    refinement's own covariance (calibration/refine_cov.py), whatever fixed it before. Nothing is assumed that the
     calibration does not state (:func:`unstated_uncertainty` names what is left out).
     A calibration stating rms_px = 0 and no parameter std is exact (synthetic): zero.
     The one calibration covariance of the pipeline: the per-frame std here and the error
-    budget's Monte Carlo (perturbed_calibration) both use it.
+    budget's Monte Carlo (perturbed_calibrations) both use it, through :func:`joint_parameter_cov`.
     """
     if _exact(cal):
         return np.zeros((15, 15))
-    quality = cal.extra.get("quality") or {}
-    Sk = _intrinsics_cov(cal)
+    Sk = intrinsics_cov(cal)
     S = np.zeros((15, 15))
     S[6:, 6:] = Sk
+    refined = _refined_pose_cov(cal)
+    if refined is not None:
+        S[:6, :6], S[:6, 6:] = refined
+        S[6:, :6] = S[:6, 6:].T
+        return S
     if board_W is None:
         S[:6, :6] = _stated_pose_cov(cal)
         return S
@@ -133,9 +147,7 @@ def parameter_cov(cal: CameraCalibration, board_W: np.ndarray | None) -> np.ndar
     Jp, Jk = J[:, :6], J[:, 6:15]
     info_inv = np.linalg.inv(Jp.T @ Jp)
     M = info_inv @ Jp.T  # (6, 2B)
-    rms = quality.get("extrinsics_rms_px")
-    dof = max(J.shape[0] - 6, 1)
-    noise = float(rms) * np.sqrt(J.shape[0] / 2 / dof) if rms is not None else BOARD_SIGMA_UNSTATED_PX
+    noise = board_corner_noise(cal, len(board_W))
     shifted = M @ np.tile(np.eye(2), (J.shape[0] // 2, 1))  # d pose / d (the whole board image moved) (6, 2)
     T = -M @ Jk  # d pose / d k through the board fit (6, 9)
     S[:6, :6] = T @ Sk @ T.T + noise**2 * info_inv + BOARD_SHIFT_PX**2 * shifted @ shifted.T
@@ -144,10 +156,50 @@ def parameter_cov(cal: CameraCalibration, board_W: np.ndarray | None) -> np.ndar
     return S
 
 
-def perturbed_calibration(cal: CameraCalibration, rng: np.random.Generator,
-                          board_W: np.ndarray | None) -> CameraCalibration:
-    """One draw of the calibration from N(cal, parameter_cov(cal, board_W)): pose, K and distortion together."""
-    d = rng.multivariate_normal(np.zeros(15), parameter_cov(cal, board_W), method="eigh")
+def board_corner_noise(cal: CameraCalibration, n_corners: int) -> float:
+    """Per-axis white noise (px) of the world board's corner pixels: the quality report's extrinsics
+    RMS (a 2-D distance over the corners) with the pose's 6 fitted degrees of freedom given back."""
+    rms = (cal.extra.get("quality") or {}).get("extrinsics_rms_px")
+    if rms is None:
+        return BOARD_SIGMA_UNSTATED_PX
+    return float(rms) * np.sqrt(n_corners / max(2 * n_corners - 6, 1))
+
+
+def joint_parameter_cov(calibrations: dict[str, CameraCalibration], boards: dict[str, np.ndarray | None]) -> np.ndarray:
+    """Covariance (15 C, 15 C) of the C cameras' parameters (in the dict's order), each camera's 15 as in
+    :func:`parameter_cov`; boards: each camera's world-board corners (:func:`board_corners`) or None.
+
+    Cameras calibrated apart err independently (block diagonal). Poses the refine stage moved do not: the
+    same rig's markers fixed them all, and their common rotation about A (which no marker sees) is one
+    error shared by every camera, so the refinement states each pose's covariance with the other cameras'
+    poses and intrinsics (``refinement.cross_cov``, calibration/refine_cov.py).
+    """
+    n = len(calibrations)
+    S = np.zeros((15 * n, 15 * n))
+    index = {name: i for i, name in enumerate(calibrations)}
+    for i, (name, cal) in enumerate(calibrations.items()):
+        S[15 * i: 15 * i + 15, 15 * i: 15 * i + 15] = parameter_cov(cal, boards[name])
+    for i, cal in enumerate(calibrations.values()):
+        if _refined_pose_cov(cal) is None or _exact(cal):
+            continue
+        for other, block in (cal.extra["refinement"].get("cross_cov") or {}).items():
+            j = index.get(other)
+            if j is not None and j != i and np.shape(block) == (6, 15):
+                S[15 * i: 15 * i + 6, 15 * j: 15 * j + 15] = block
+                S[15 * j: 15 * j + 15, 15 * i: 15 * i + 6] = np.transpose(block)
+    return S
+
+
+def perturbed_calibrations(calibrations: dict[str, CameraCalibration], rng: np.random.Generator,
+                           boards: dict[str, np.ndarray | None]) -> dict[str, CameraCalibration]:
+    """One draw of every camera's calibration from N(cal, joint_parameter_cov): poses, K and distortion together."""
+    draw = rng.multivariate_normal(np.zeros(15 * len(calibrations)), joint_parameter_cov(calibrations, boards),
+                                   method="eigh").reshape(-1, 15)
+    return {name: _shifted(cal, d) for (name, cal), d in zip(calibrations.items(), draw)}
+
+
+def _shifted(cal: CameraCalibration, d: np.ndarray) -> CameraCalibration:
+    """cal with its 15 parameters (rvec, tvec, fx fy cx cy, k1 k2 p1 p2 k3) moved by d (15,)."""
     K = np.array(cal.K, float)
     K[[0, 1, 0, 1], [0, 1, 2, 2]] += d[6:10]
     dist = np.asarray(cal.dist, float).ravel()
@@ -197,10 +249,11 @@ def camera_gains(h: MarkerProjector, x: np.ndarray, A: np.ndarray, cam_roles: li
 
 
 def pixel_covariances(h: MarkerProjector, x: np.ndarray, A: np.ndarray, cam_roles: list[np.ndarray],
-                      param_covs: list[np.ndarray]) -> dict[int, np.ndarray]:
-    """Per camera c with roles: C_c (N, m_c, m_c) px^2, its markers' pixel covariance from its
-    calibration parameters' covariance param_covs[c] (15, 15), at the states x (N, n)."""
-    N, out = len(x), {}
+                      joint_cov: np.ndarray) -> np.ndarray:
+    """C (N, m, m) px^2: the markers' pixel covariance from the calibrations' joint covariance
+    joint_cov (15 C, 15 C) (:func:`joint_parameter_cov`), at the states x (N, n); the cameras with
+    roles stacked in order, as :func:`camera_gains` stacks them (m their pixel count)."""
+    N, blocks = len(x), []
     for c, roles in enumerate(cam_roles):
         if len(roles) == 0:
             continue
@@ -208,20 +261,16 @@ def pixel_covariances(h: MarkerProjector, x: np.ndarray, A: np.ndarray, cam_role
         P = h.points(x, A)[:, roles, :].reshape(-1, 3)
         if h.sphere_correction:
             P = sphere_image_centre(R, t, P, np.tile(h.radii[roles], N))
-        Jc = _projection_jacobian(h.cals[c], P).reshape(N, 2 * len(roles), 15)
-        out[c] = np.einsum("nmp,pq,nlq->nml", Jc, param_covs[c], Jc)
-    return out
+        blocks.append((c, _projection_jacobian(h.cals[c], P).reshape(N, 2 * len(roles), 15)))
+    return np.concatenate([np.concatenate([np.einsum("nmp,pq,nlq->nml", Jc, joint_cov[15 * c: 15 * c + 15,
+                                                                                     15 * d: 15 * d + 15], Jd)
+                                           for d, Jd in blocks], axis=2) for c, Jc in blocks], axis=1)
 
 
-def calibration_std(gains: list[tuple[int, np.ndarray, np.ndarray]], pixel_covs: dict[int, np.ndarray],
-                    n_angles: int) -> np.ndarray:
-    """Per-frame std (N, a) rad of the angles from the cameras' calibration errors.
-
-    gains: :func:`camera_gains`; pixel_covs: :func:`pixel_covariances` of the same frames.
-    Cameras err independently: Cov(q) = sum_c G_c C_c G_c'.
-    """
-    cov = sum(np.einsum("nam,nml,nbl->nab", G, pixel_covs[c], G) for c, G, _ in gains)
-    return np.sqrt(np.einsum("naa->na", cov))[:, :n_angles]
+def calibration_std(G: np.ndarray, C: np.ndarray, n_angles: int) -> np.ndarray:
+    """Per-frame std (N, a) rad of the angles from the cameras' calibration errors: Cov(q) = G C G',
+    G (N, p, m) the stacked gains (:func:`camera_gains`), C (N, m, m) :func:`pixel_covariances`."""
+    return np.sqrt(np.einsum("nam,nml,nal->na", G, C, G))[:, :n_angles]
 
 
 def angles_per_shift(h: MarkerProjector, x: np.ndarray, A: np.ndarray, direction: np.ndarray,

@@ -18,6 +18,7 @@ from calibration.io import CameraCalibration
 from calibration.refine import refine_extrinsics
 from pipeline.model.geometry import rig_points
 from pipeline.reconstruct import reconstruct
+from pipeline.reconstruct_std import joint_parameter_cov
 from pipeline.session import Session
 from reconstruct_fixtures import (FRONT, SIDE, SynthConfig, angle_errors, look_at_camera, make_session,
                                   synth_tracks, truth_angles)
@@ -35,15 +36,24 @@ def with_boards(session: Session) -> Session:
     return dataclasses.replace(session, cameras=cams)
 
 
-def board_pose(session: Session, true: CameraCalibration, rng, sigma_px: float = 0.2) -> CameraCalibration:
-    """The calibration the board image gives: solvePnP on the true corners' pixels + noise."""
+def board_pose(session: Session, true: CameraCalibration, rng, sigma_px: float = 0.2,
+               intrinsics_std: np.ndarray | None = None) -> CameraCalibration:
+    """The calibration the board image gives: solvePnP on the true corners' pixels + noise. With
+    intrinsics_std (9,) (fx fy cx cy k1 k2 p1 p2 k3), the intrinsics are a draw off the truth by that
+    std, stated as their covariance, and the pose is solved with them, as a real calibration errs."""
     cam = next(c for c in session.cameras if c.name == true.camera)
     obj = world_board_points(session.board, cam.board_origin_m, cam.board_x_axis, cam.board_y_axis)
     uv = true.project(obj) + rng.normal(0.0, sigma_px, (len(obj), 2))
-    _, rvec, tvec = cv2.solvePnP(obj, uv.reshape(-1, 1, 2), true.K, true.dist, flags=cv2.SOLVEPNP_ITERATIVE)
-    start = dataclasses.replace(true, rvec=rvec.ravel(), tvec=tvec.ravel())
-    rms = float(np.sqrt(np.mean(np.sum((start.project(obj) - uv) ** 2, axis=1))))
-    start.extra = {"quality": {"extrinsics_rms_px": rms}}
+    K, dist, quality = true.K.copy(), true.dist.copy(), {}
+    if intrinsics_std is not None:
+        dk = rng.normal(0.0, intrinsics_std)
+        K[[0, 1, 0, 1], [0, 1, 2, 2]] += dk[:4]
+        dist += dk[4:]
+        quality["cov"] = np.diag(np.square(intrinsics_std)).tolist()
+    _, rvec, tvec = cv2.solvePnP(obj, uv.reshape(-1, 1, 2), K, dist, flags=cv2.SOLVEPNP_ITERATIVE)
+    start = dataclasses.replace(true, K=K, dist=dist, rvec=rvec.ravel(), tvec=tvec.ravel())
+    quality["extrinsics_rms_px"] = float(np.sqrt(np.mean(np.sum((start.project(obj) - uv) ** 2, axis=1))))
+    start.extra = {"quality": quality}
     return start
 
 
@@ -84,6 +94,35 @@ def test_two_cameras_recover_the_rig_projections_and_the_angles(two_cameras):
     before, after = rmse_deg(session, tracks, start, truth), rmse_deg(session, tracks, result.calibrations, truth)
     assert np.max(before) > 0.2, before
     assert np.all(after <= 0.1), after
+
+
+def test_refined_poses_state_their_covariance_with_the_intrinsics(tmp_path):
+    """The refined poses' stated covariance (calibration/refine_cov.py) covers their errors together with the
+    intrinsics' errors that moved them: Mahalanobis^2 per degree of freedom of all cameras' pose and intrinsics
+    errors below but near 1 (0.53 / 0.79 on these two draws: the covariance allows for the tracker's
+    sub-pixel biases, which these tracks lack). With the pose-intrinsics correlation's sign flipped it is
+    590 / 1760: the pose takes up the intrinsics' error so that the rig stays reprojected, and the angles'
+    std rests on that correlation."""
+    session = with_boards(make_session(tmp_path))
+    true = {"cam0": look_at_camera("cam0", FRONT), "cam1": look_at_camera("cam1", SIDE)}
+    for name, cal in true.items():
+        cal.camera = name
+    intrinsics_std = np.array([1.0, 1.0, 0.5, 0.5, 2e-3, 0, 0, 0, 0])  # px, px, px, px, k1; the rest known
+    stated = np.r_[np.arange(6), 6 + np.flatnonzero(intrinsics_std)]
+    stated = np.r_[stated, 15 + stated]
+    for seed in (0, 1):
+        rng = np.random.default_rng(seed)
+        tracks, _, _ = synth_tracks(session, true, dataclasses.replace(SHORT, seed=200 + seed))
+        start = {name: board_pose(session, cal, rng, intrinsics_std=intrinsics_std) for name, cal in true.items()}
+        result = refine_extrinsics(session, tracks, start)
+        assert result.status == "ok"
+        error = np.concatenate([np.r_[cal.rvec - true[n].rvec, cal.tvec - true[n].tvec,
+                                      (cal.K - true[n].K)[[0, 1, 0, 1], [0, 1, 2, 2]], cal.dist - true[n].dist]
+                                for n, cal in result.calibrations.items()])[stated]
+        cov = joint_parameter_cov(result.calibrations, {name: None for name in true})[np.ix_(stated, stated)]
+        assert 0.2 < error @ np.linalg.solve(cov, error) / len(stated) < 2.5
+        report = result.calibrations["cam0"].extra["refinement"]
+        assert np.shape(report["pose_cov"]) == (6, 6) and np.shape(report["cross_cov"]["cam1"]) == (6, 15)
 
 
 def test_prior_holds_the_gauge_of_true_poses(tmp_path):

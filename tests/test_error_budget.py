@@ -20,7 +20,7 @@ from pipeline.error_budget_twin import Twin, exact_tracks, render_twin
 from pipeline.io_utils import write_csv_atomic, write_json_atomic
 from pipeline.platform_log import read_platform_log
 from pipeline.reconstruct import reconstruct
-from pipeline.reconstruct_std import parameter_cov, perturbed_calibration
+from pipeline.reconstruct_std import parameter_cov, perturbed_calibrations
 from pipeline.report.artifacts import platform_motion
 from pipeline.session import ANGLES, load_session
 from pipeline.synth.render import Imaging
@@ -132,7 +132,7 @@ def test_calibration_draws_follow_the_calibration_covariance():
     cal.extra = {"quality": {"std": {"fx": 2.0, "fy": 2.0, "cx": 1.0, "cy": 1.0}, "cov": cov.tolist(),
                              "pose_std": [1e-3, 2e-3, 1e-3, 0.004, 0.004, 0.002]}}
     rng = np.random.default_rng(1)
-    draws = [perturbed_calibration(cal, rng, None) for _ in range(400)]
+    draws = [perturbed_calibrations({"c": cal}, rng, {"c": None})["c"] for _ in range(400)]
     d = np.array([[x.K[0, 0] - cal.K[0, 0], x.K[1, 1] - cal.K[1, 1], x.dist[0] - cal.dist[0]] for x in draws])
     assert np.std(d[:, 0]) == pytest.approx(2.0, rel=0.15)
     assert np.corrcoef(d[:, 0], d[:, 1])[0, 1] == pytest.approx(0.9, abs=0.05)
@@ -141,7 +141,7 @@ def test_calibration_draws_follow_the_calibration_covariance():
     np.testing.assert_allclose(spread, [1e-3, 2e-3, 1e-3], rtol=0.15)  # the file's stated pose std
     np.testing.assert_allclose(np.sqrt(np.diag(parameter_cov(cal, None))[:6]), [1e-3, 2e-3, 1e-3, 0.004, 0.004, 0.002])
     exact = cameras(rms_px=0.0)[1]
-    assert all(np.array_equal(perturbed_calibration(exact, rng, None).K, exact.K) for _ in range(3))
+    assert all(np.array_equal(perturbed_calibrations({"c": exact}, rng, {"c": None})["c"].K, exact.K) for _ in range(3))
 
 def test_calibration_term_is_robust_to_a_failed_draw():
     rng = np.random.default_rng(0)

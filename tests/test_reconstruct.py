@@ -12,7 +12,7 @@ import pytest
 from pipeline.platform_log import read_platform_log
 from pipeline.reconstruct import (CODEC_ERROR_OVER_FILTER_STD, CODEC_STD_COLUMNS, COLUMNS, FILTER_STD_COLUMNS,
                                   PART_STD_COLUMNS, SLOW_STD_COLUMNS, STD_COLUMNS, reconstruct)
-from pipeline.reconstruct_std import perturbed_calibration
+from pipeline.reconstruct_std import perturbed_calibrations
 from reconstruct_fixtures import (FRONT, HOOK_REST, LEVEL, OBLIQUE, SIDE, SynthConfig, angle_errors, look_at_camera, make_session,
                                   platform_log_frame, suspension_truth, synth_tracks, with_stated_uncertainty)
 
@@ -158,16 +158,24 @@ def test_a_payload_hidden_too_long_is_left_empty_and_a_short_hide_bridged(tmp_pa
     assert (rec.angles["status"] == "measured").all()  # the hook was seen throughout
 
 
-def test_a_refined_pose_is_named_as_a_cautious_calibration_share(caplog):
-    """The refined world pose keeps the board's pose covariance in the std: said, so that an engineer reading
-    a std of 0.1 deg against errors of 0.01 (an outside check's board-image session) knows why."""
-    from pipeline.reconstruct import _warn_unstated
-    refinement = {"refinement": {"applied": True, "rotation_change_deg": 0.19}}
-    cal = dataclasses.replace(two_cameras()["cam0"], extra=refinement)
-    with caplog.at_level(logging.WARNING):
-        _warn_unstated({"cam0": cal}, [np.zeros((54, 3))])
-        _warn_unstated({"cam0": dataclasses.replace(cal, extra={})}, [np.zeros((54, 3))])
-    assert caplog.text.count("its world pose was refined on the rig's markers (0.19 deg)") == 1
+def test_a_refined_pose_takes_the_refinements_covariance_with_the_other_cameras():
+    """A pose the refine stage moved carries its own covariance, shared with the other cameras (their common
+    rotation about A is one error): the joint covariance takes it instead of the world board's."""
+    from pipeline.reconstruct_std import joint_parameter_cov
+    cals = two_cameras()
+    pose, cross = np.diag(np.r_[np.full(3, 1e-8), np.full(3, 1e-6)]), np.full((6, 15), 1e-9)
+    refinement = {"applied": True, "pose_cov": pose.tolist(), "pose_intrinsics_cov": np.zeros((6, 9)).tolist(),
+                  "cross_cov": {"cam1": cross.tolist()}}
+    cals["cam0"] = dataclasses.replace(cals["cam0"], rms_px=0.2, extra={"refinement": refinement, "quality": {
+        "extrinsics_rms_px": 0.1, "std": {"fx": 1.0, "fy": 1.0, "cx": 0.5, "cy": 0.5}}})
+    S = joint_parameter_cov(cals, {"cam0": np.zeros((54, 3)), "cam1": None})  # the board's corners are not read
+    np.testing.assert_array_equal(S[:6, :6], pose)
+    np.testing.assert_array_equal(S[:6, 15:], cross)
+    np.testing.assert_array_equal(S[15:, :6], cross.T)
+    np.testing.assert_allclose(np.diag(S)[6:10], [1.0, 1.0, 0.25, 0.25])
+    unapplied = dataclasses.replace(cals["cam0"], extra={**cals["cam0"].extra, "refinement": {**refinement,
+                                                                                              "applied": False}})
+    assert not joint_parameter_cov({"cam0": unapplied, "cam1": cals["cam1"]}, {"cam0": None, "cam1": None})[:6, 15:].any()
 
 
 def test_single_pendulum_has_nan_payload_angles(tmp_path):
@@ -388,7 +396,7 @@ def test_calibration_std_covers_calibration_errors(tmp_path):
     rng = np.random.default_rng(4)
     offsets, std_calib = [], []
     for _ in range(6):
-        drawn = {name: perturbed_calibration(cal, rng, None) for name, cal in cals.items()}
+        drawn = perturbed_calibrations(cals, rng, {name: None for name in cals})
         rec = reconstruct(session, tracks, drawn)
         offsets.append(np.mean(angle_errors(rec.angles, truth), axis=0))
         std_calib.append(rec.angles[[c for c in COLUMNS if c.endswith("_std_calib_deg")]].median().to_numpy())

@@ -73,9 +73,7 @@ def test_std_is_the_gain_times_sigma_and_stacking_keeps_camera_order():
     rng = np.random.default_rng(4)
     H, G = _geometry(rng, 5, 8, 4)
     gains = [(0, G[:, :, :4], H[:, :4]), (1, G[:, :, 4:], H[:, 4:])]
-    covs = {0: np.tile(np.eye(4), (5, 1, 1)), 1: np.tile(2 * np.eye(4), (5, 1, 1))}
-    Hs, Gs, C = stacked(gains, covs)
+    Hs, Gs = stacked(gains)
     np.testing.assert_array_equal(Hs, H)
     np.testing.assert_array_equal(Gs, G)
-    assert np.allclose(np.diagonal(C, axis1=1, axis2=2), [1, 1, 1, 1, 2, 2, 2, 2])
     np.testing.assert_allclose(slow_error_std(G, 0.05), 0.05 * np.sqrt((G**2).sum(axis=2)))
