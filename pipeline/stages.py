@@ -45,12 +45,13 @@ class Context:
     _cache: dict = field(default_factory=dict)
 
     def calibrations(self) -> dict[str, CameraCalibration]:
-        """The calibrations the angles are computed with: the refine stage's (every stage after it)."""
-        return self._load_calibrations("refined_calibrations", "calibration/refined")
+        """The calibrations the angles are computed with, the contract's calibration/<camera>.json: the
+        refine stage's (every stage after it)."""
+        return self._load_calibrations("calibrations", "calibration")
 
     def board_calibrations(self) -> dict[str, CameraCalibration]:
-        """The calibrate stage's board calibrations (what track and refine read)."""
-        return self._load_calibrations("board_calibrations", "calibration")
+        """The calibrate stage's board calibrations, calibration/board/ (what track and refine read)."""
+        return self._load_calibrations("board_calibrations", "calibration/board")
 
     def _load_calibrations(self, key: str, folder: str) -> dict[str, CameraCalibration]:
         if key not in self._cache:
@@ -101,7 +102,7 @@ def _run_calibrate(ctx: Context) -> None:
         cal = calibrate_camera(ctx.session, cam)
         cal.camera = cam.name
         cal = calibration_for_frames(cam, cal, ctx.session.frame_interval_s)
-        save_calibration(cal, ctx.out / "calibration" / f"{cam.name}.json")
+        save_calibration(cal, ctx.out / "calibration" / "board" / f"{cam.name}.json")
         log.info("calibrated %s: reprojection RMS %.3f px", cam.name, cal.rms_px)
 
 
@@ -118,7 +119,7 @@ def _run_refine(ctx: Context) -> None:
 
     result = refine_extrinsics(ctx.session, ctx.csv("tracks.csv"), ctx.board_calibrations(), ctx.platform_log())
     for name, cal in result.calibrations.items():
-        save_calibration(cal, ctx.out / "calibration" / "refined" / f"{name}.json")
+        save_calibration(cal, ctx.out / "calibration" / f"{name}.json")  # the contract's "calibration used"
 
 
 def _run_align(ctx: Context) -> None:
@@ -188,11 +189,11 @@ def _none(s: Session) -> list[Path]:
 
 
 STAGES: tuple[Stage, ...] = (
-    Stage("calibrate", _run_calibrate, lambda s: [f"calibration/{c.name}.json" for c in s.cameras],
+    Stage("calibrate", _run_calibrate, lambda s: [f"calibration/board/{c.name}.json" for c in s.cameras],
           _calibration_files, (), ("camera", "calibration"), ("calibration",)),
     Stage("track", _run_track, lambda s: ["tracks.csv"], _frame_files, ("calibrate",),
           ("session", "rig", "camera", "marker"), ("pipeline.track",)),
-    Stage("refine", _run_refine, lambda s: [f"calibration/refined/{c.name}.json" for c in s.cameras], _log_files,
+    Stage("refine", _run_refine, lambda s: [f"calibration/{c.name}.json" for c in s.cameras], _log_files,
           ("calibrate", "track"), ("session", "rig", "camera", "marker", "platform", "calibration"),
           ("calibration.refine",)),
     Stage("align", _run_align, lambda s: ["alignment.json"], _log_files, ("refine", "track"),

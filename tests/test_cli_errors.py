@@ -165,7 +165,7 @@ def test_calibration_file_without_image_size_takes_the_frames(case, capsys):
     path.write_text(json.dumps(data))
     code, err = _cli(capsys, "calibrate", *case)
     assert code == 0, err
-    written = json.loads((case[1] / "calibration" / "cam1.json").read_text())
+    written = json.loads((case[1] / "calibration" / "board" / "cam1.json").read_text())
     assert written["image_size"] == size and "image_size_guessed" not in written
 
 

@@ -55,10 +55,10 @@ def load_results(results_dir: Path, session: Session) -> Results:
     """Read every artifact present in ``results_dir``; unreadable ones are logged and skipped."""
     res = Results(dir=Path(results_dir))
     for cam in session.cameras:
-        # the refine stage's calibration is what the angles were computed with; the board one otherwise
-        path = res.dir / "calibration" / "refined" / f"{cam.name}.json"
+        # the refine stage's calibration is what the angles were computed with; the board one before it ran
+        path = res.dir / "calibration" / f"{cam.name}.json"
         if not path.exists():
-            path = res.dir / "calibration" / f"{cam.name}.json"
+            path = res.dir / "calibration" / "board" / f"{cam.name}.json"
         try:
             res.calibrations[cam.name] = load_calibration(path)
         except InputError as exc:
