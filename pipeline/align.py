@@ -32,6 +32,8 @@ log = logging.getLogger(__name__)
 
 MIN_SAMPLES = 20  # status-ok samples a track needs to take part
 MIN_R2 = 0.5  # share of the tracked pixel motion the logged motion must explain
+FAR_CLOCK_STD_RATIO = 10.0  # offset_s this much less certain than at mid-record: a clock counting from far away
+#   (Unix time), whose offset_s, at camera time 0, is not the number to quote
 CLUSTER_S = 0.2  # s, residuals this close in time share log noise: one cluster of the covariance
 HAC_S = 1.0  # s, the clusters' scores correlate over this (the tracker's slow errors: reconstruct_bias.WINDOW_S)
 GAP_MARGIN_S = 0.05  # s, samples this close to a gap of the log are left out too (the coarse clock's error)
@@ -113,7 +115,7 @@ def estimate_alignment(session, tracks: pd.DataFrame, calibrations: dict[str, Ca
                         clock_difference_mid_s=result.offset_s + result.drift_ppm * 1e-6 * t_mid)
     log.info("alignment: offset %.4f +- %.4f s, drift %.1f +- %.1f ppm, quality %.2f", result.offset_s,
              result.offset_std_s, result.drift_ppm, result.drift_std_ppm, result.quality)
-    if result.offset_std_s > 10 * result.extra["offset_std_mid_s"]:  # a clock counting from far away (Unix time)
+    if result.offset_std_s > FAR_CLOCK_STD_RATIO * result.extra["offset_std_mid_s"]:
         log.info("alignment: offset_s refers to camera time 0, %.4g s from the record, where the drift's std makes "
                  "it %.3g s uncertain; at the record's middle (t_mid_s %.6f) t_platform - t_camera = %.6f +- %.6f s "
                  "(alignment.json clock_difference_mid_s, offset_std_mid_s)", t_mid, result.offset_std_s, t_mid,

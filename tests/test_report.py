@@ -6,6 +6,7 @@ import base64
 import dataclasses
 import json
 import re
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -84,6 +85,22 @@ def test_summary_quotes_the_artifacts(report):
     assert f"ψ1 {fit['metrics']['psi1']['fit_percent']:.3g} %" in summary
     budget = json.loads((results / "error_budget.json").read_text())
     assert f"θ1 {budget['angles']['theta1']['total_deg']:.2g}° / " in summary
+
+
+def test_an_epoch_clock_is_quoted_at_the_records_middle():
+    """offset_s of a camera clock counting from 1.8e9 s refers to camera time 0 (66620 +- 106296 s in an outside
+    check): the summary quotes t_platform - t_camera at the record's middle instead, and the table has both."""
+    from pipeline.report.artifacts import Results
+    from pipeline.report.sections import alignment_section
+    from pipeline.report.summary import _clock
+    epoch = {"method": "auto", "offset_s": 66620.0, "offset_std_s": 106296.0, "drift_ppm": -37.0, "drift_std_ppm": 59.0,
+             "quality": 0.8, "t_mid_s": 1.8e9 + 7.5, "clock_difference_mid_s": 0.420066, "offset_std_mid_s": 0.000227}
+    text = _clock(Results(dir=Path("."), alignment=epoch))
+    assert "t_platform − t_camera 0.42007 ± 0.00023 s at the record's middle" in text and "66620" not in text
+    near = {**epoch, "offset_s": 0.4201, "offset_std_s": 0.0003, "t_mid_s": 7.5}
+    assert "offset 0.42010 ± 0.00030 s" in _clock(Results(dir=Path("."), alignment=near))
+    body = alignment_section(None, Results(dir=Path("."), alignment=epoch))[2]
+    assert "middle (camera t = 1800000007.500 s)" in body and "0.42007 ± 0.00023" in body
 
 
 def test_a_settling_time_in_the_records_last_window_is_marked():

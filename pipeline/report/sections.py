@@ -132,6 +132,10 @@ def alignment_section(session: Session, res: Results):
         return "alignment", "Clock alignment", '<p>No platform log: the platform is taken as still (no clock to align).</p>'
     rows = [["method", str(a.get("method"))], ["offset (s)", _pm(a.get("offset_s"), a.get("offset_std_s"))],
             ["drift (ppm)", _pm(a.get("drift_ppm"), a.get("drift_std_ppm"))], ["quality (0–1)", a.get("quality")]]
+    if a.get("clock_difference_mid_s") is not None and a.get("t_mid_s") is not None:
+        # the better-determined number, and the one to quote when the camera clock counts from far away
+        rows.insert(2, [f"t_platform − t_camera at the record's middle (camera t = {a['t_mid_s']:.3f} s)",
+                        _pm(a["clock_difference_mid_s"], a.get("offset_std_mid_s"))])
     body = table(["alignment", "value"], rows) + (
         '<p class="note">t_platform = offset + (1 + drift·1e-6) · t_camera. Quality = the share of the tracked '
         "pivot / deck markers' motion the log explains times the correlation peak's distinctness (1 = perfect "

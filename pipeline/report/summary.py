@@ -10,6 +10,7 @@ import html
 
 import numpy as np
 
+from pipeline.align import FAR_CLOCK_STD_RATIO
 from pipeline.report.artifacts import Results
 from pipeline.report.cells import LABEL, fmt, pm
 from pipeline.session import Session
@@ -72,7 +73,14 @@ def _clock(res: Results) -> str:
     a = res.alignment or {}
     if a.get("method") in (None, "none"):
         return ""
-    offset, offset_std = pm(a.get("offset_s"), a.get("offset_std_s"))
     drift, drift_std = pm(a.get("drift_ppm"), a.get("drift_std_ppm"))
-    return (f"<strong>Clock</strong> ({html.escape(str(a.get('method')))}): offset {offset} ± {offset_std} s, drift "
+    mid, mid_std = a.get("clock_difference_mid_s"), a.get("offset_std_mid_s")
+    if mid is not None and mid_std and (a.get("offset_std_s") or 0.0) > FAR_CLOCK_STD_RATIO * mid_std:
+        # offset_s refers to camera time 0, far from a clock counting from an epoch: quote where the record is
+        value, std = pm(mid, mid_std)
+        offset = f"t_platform − t_camera {value} ± {std} s at the record's middle"
+    else:
+        value, std = pm(a.get("offset_s"), a.get("offset_std_s"))
+        offset = f"offset {value} ± {std} s"
+    return (f"<strong>Clock</strong> ({html.escape(str(a.get('method')))}): {offset}, drift "
             f"{drift} ± {drift_std} ppm.")
