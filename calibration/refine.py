@@ -24,10 +24,11 @@ from scipy.optimize import least_squares
 from scipy.sparse import lil_matrix
 
 from calibration.io import CameraCalibration
-from calibration.refine_cov import refined_pose_covariances
+from calibration.refine_cov import Linearised, angle_variances, error_sources, refined_pose_covariances
 from calibration.refine_problem import Problem, build_problem
 from pipeline.model.geometry import rig_points
 from pipeline.platform_log import PlatformLog, read_platform_log
+from pipeline.reconstruct_std import parameter_cov
 from pipeline.session import Session
 from pipeline.ukf_model import sphere_image_centre
 
@@ -201,16 +202,19 @@ def _camera_rms(prob: Problem, cals: list[CameraCalibration], q: np.ndarray) -> 
 
 
 def refinement_verdict(rot_deg: np.ndarray, shift_m: np.ndarray, before_px: np.ndarray, sigma_px: np.ndarray,
-                       image_px: np.ndarray) -> tuple[str, str]:
+                       image_px: np.ndarray, angle_std_deg: tuple[float, float] = (np.inf, 0.0)) -> tuple[str, str]:
     """(status, reason) of a refinement from its per-camera (C,) figures: pose change, marker RMS
-    before, tracking noise and largest change of the rig's image. "ok" applies it."""
+    before, tracking noise and largest change of the rig's image; angle_std_deg: the angles' predicted
+    rms std (refined, board poses held; refine_cov.angle_variances). "ok" applies it."""
     if np.any(rot_deg > MAX_CHANGE[0]) or np.any(shift_m > MAX_CHANGE[1]):
         return "rejected", (f"pose change up to {rot_deg.max():.2f} deg / {shift_m.max():.3f} m exceeds "
                             f"{MAX_CHANGE[0]} deg / {MAX_CHANGE[1]} m: tracks or rig keys suspect")
-    if np.all(before_px <= CONSISTENT_FACTOR * np.hypot(sigma_px, TRACKER_BIAS_PX)):
+    refined_std, board_std = angle_std_deg
+    if np.all(before_px <= CONSISTENT_FACTOR * np.hypot(sigma_px, TRACKER_BIAS_PX)) and refined_std >= board_std:
         return "skipped", ("the board poses already explain the markers: their RMS "
                            f"({', '.join(f'{b:.3f}' for b in before_px)} px) is within {CONSISTENT_FACTOR:g}x "
-                           f"the tracking noise and the tracker's {TRACKER_BIAS_PX} px biases")
+                           f"the tracking noise and the tracker's {TRACKER_BIAS_PX} px biases, and the angles' "
+                           f"predicted std would be {refined_std:.3f} deg refined against {board_std:.3f} held")
     if np.all(image_px < MIN_EFFECT_PX):
         return "skipped", (f"the board poses already agree with the rig: refining would move its "
                            f"image by at most {image_px.max():.2f} px (< {MIN_EFFECT_PX} px)")
@@ -226,12 +230,17 @@ def _result(prob: Problem, calibrations, x: np.ndarray, before: np.ndarray, cost
     shift = np.array([np.linalg.norm(m.centre_W - b.centre_W) for m, b in zip(moved, prob.base)])
     image = np.linalg.norm(_reprojection(prob, moved, q) - _reprojection(prob, prob.base, q), axis=1)
     image = np.array([image[prob.obs_cam == c].max(initial=0.0) for c in range(len(moved))])
-    status, reason = refinement_verdict(rot, shift, before, prob.sigma, image)
+    sources = error_sources(prob, x, _residuals, TRACKER_BIAS_PX)
+    board_covs = [parameter_cov(cal, p.board_W) for cal, p in zip(prob.base, prob.priors)]
+    lin = Linearised.at(jac)
+    angle_std = tuple(float(np.degrees(np.sqrt(v))) for v in angle_variances(prob, x, lin, sources, board_covs, _moved))
+    status, reason = refinement_verdict(rot, shift, before, prob.sigma, image, angle_std)
     if status != "ok":
         _log_unchanged(status, reason)
     common = {"status": status, "reason": reason, "frames_used": len(prob.q0), "cost": cost,
-              "loss": f"cauchy, scale {LOSS_SCALE_PX} px"}
-    covs = refined_pose_covariances(prob, x, jac, _residuals, _moved, TRACKER_BIAS_PX) if status == "ok" else None
+              "loss": f"cauchy, scale {LOSS_SCALE_PX} px", "angle_std_refined_deg": angle_std[0],
+              "angle_std_board_deg": angle_std[1]}
+    covs = refined_pose_covariances(prob, x, lin, sources, _moved) if status == "ok" else None
     cals = {}
     for c, name in enumerate(prob.cameras):
         report = {**common, "applied": status == "ok", "rotation_change_deg": float(rot[c]),

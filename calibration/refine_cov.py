@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -46,45 +47,109 @@ Residuals = Callable[[np.ndarray, Problem], np.ndarray]
 PIXEL_STEP = 1e-4  # px: finite-difference step of a pixel shift (the residuals are smooth there)
 INTRINSIC_STEPS = np.r_[np.full(4, 1e-3), np.full(5, 1e-6)]  # fx fy cx cy (px), k1 k2 p1 p2 k3
 POSE_STEP = 1e-7  # rad or m, for d(rvec, tvec) / d(pose delta)
+RIDGE = 1e-12  # of the normal matrix's mean diagonal (see _gain)
 
 
-def refined_pose_covariances(prob: Problem, x: np.ndarray, jac, residuals: Residuals,
-                             moved: Callable[[CameraCalibration, np.ndarray], CameraCalibration],
-                             tracker_bias_px: float) -> list[np.ndarray]:
+@dataclass
+class ErrorSources:
+    """What errs in the bundle's residuals at its solution, per unit of each error.
+
+    white (rows,): each residual's white noise (in its own units); shifts: (dr (rows,), sigma) per
+    constant pixel shift along u or v; intrinsics: per camera (dr (rows, 9), Sigma_k (9, 9)).
+    """
+
+    white: np.ndarray
+    shifts: list[tuple[np.ndarray, float]]
+    intrinsics: list[tuple[np.ndarray, np.ndarray]]
+
+
+def error_sources(prob: Problem, x: np.ndarray, residuals: Residuals, tracker_bias_px: float) -> ErrorSources:
+    """The sources of the module docstring, by finite differences of ``residuals`` (refine._residuals) at x."""
+    r0 = residuals(x, prob)
+
+    def change(changed: Problem, step: float) -> np.ndarray:
+        return (residuals(x, changed) - r0) / step
+
+    shifted = [(lambda a, h, rows=rows: _track_shifted(prob, rows, a, h), tracker_bias_px) for rows in _tracks(prob)]
+    shifted += [(lambda a, h, c=c: _board_shifted(prob, c, a, h), BOARD_SHIFT_PX)
+                for c, p in enumerate(prob.priors) if p.board_W is not None]
+    shifts = [(change(shift(axis, PIXEL_STEP), PIXEL_STEP), sigma) for shift, sigma in shifted for axis in range(2)]
+    intrinsics = [(np.column_stack([change(_with_intrinsic(prob, c, k, h), h) for k, h in enumerate(INTRINSIC_STEPS)]),
+                   intrinsics_cov(cal)) for c, cal in enumerate(prob.base)]
+    return ErrorSources(float(np.median(prob.sigma)) * _white_scale(prob, len(r0)), shifts, intrinsics)
+
+
+@dataclass
+class Linearised:
+    """The bundle at its solution: J (rows, params) the whitened residuals' Jacobian (least_squares'
+    ``jac``) and M = (J'J)^-1 J' (params, rows), its gain: a change dr of the residuals moves the
+    solution by -M dr."""
+
+    J: np.ndarray
+    M: np.ndarray
+
+    @classmethod
+    def at(cls, jac) -> "Linearised":
+        J = jac.toarray() if hasattr(jac, "toarray") else np.asarray(jac, float)
+        return cls(J, _gain(J))
+
+
+def refined_pose_covariances(prob: Problem, x: np.ndarray, lin: Linearised, sources: ErrorSources,
+                             moved: Callable[[CameraCalibration, np.ndarray], CameraCalibration]) -> list[np.ndarray]:
     """Per camera c: (C, 6, 15) covariance of its pose (rvec, tvec in rad and m) with every camera d's
     15 parameters (rvec, tvec, fx fy cx cy, k1 k2 p1 p2 k3), d in the problem's order.
 
-    x (6 C + G n_angles,): the solution; jac (rows, params): the whitened residuals' Jacobian
-    there (least_squares' ``jac``); residuals / moved: refine._residuals and refine._moved.
+    x (6 C + G n_angles,): the solution; lin: the bundle linearised there; sources: :func:`error_sources`;
+    moved: refine._moved.
     """
-    J = jac.toarray() if hasattr(jac, "toarray") else np.asarray(jac, float)
-    M = np.linalg.pinv(J.T @ J) @ J.T  # (params, rows)
-    r0 = residuals(x, prob)
-    ref = float(np.median(prob.sigma))
-
-    def gain(changed: Problem, step: float) -> np.ndarray:
-        return -M @ ((residuals(x, changed) - r0) / step)  # dx per unit of the change (Gauss-Newton step)
-
-    white = ref * _white_scale(prob, len(r0))
-    cov = (M * white**2) @ M.T
-    shifts = [(lambda a, h, rows=rows: _track_shifted(prob, rows, a, h), tracker_bias_px)
-              for rows in _tracks(prob)]
-    shifts += [(lambda a, h, c=c: _board_shifted(prob, c, a, h), BOARD_SHIFT_PX)
-               for c, p in enumerate(prob.priors) if p.board_W is not None]
-    for shifted, sigma in shifts:
-        for axis in range(2):
-            d = gain(shifted(axis, PIXEL_STEP), PIXEL_STEP)
-            cov += sigma**2 * np.outer(d, d)
-    with_intrinsics = []  # per camera d: Cov(x, k_d) (params, 9)
-    for d, cal in enumerate(prob.base):
-        Sk = intrinsics_cov(cal)
-        D = np.column_stack([gain(_with_intrinsic(prob, d, k, h), h) for k, h in enumerate(INTRINSIC_STEPS)])
-        cov += D @ Sk @ D.T
-        with_intrinsics.append(D @ Sk)
+    M = lin.M
+    cov = _propagated(M, sources)
+    with_intrinsics = [-(M @ dr) @ Sk for dr, Sk in sources.intrinsics]  # Cov(x, k_d) (params, 9): dx = -M dr
     T = [_pose_jacobian(cal, x[6 * c: 6 * c + 6], moved) for c, cal in enumerate(prob.base)]
     pose = lambda c: slice(6 * c, 6 * c + 6)  # noqa: E731
     return [np.stack([np.hstack([T[c] @ cov[pose(c), pose(d)] @ T[d].T, T[c] @ with_intrinsics[d][pose(c)]])
                       for d in range(len(prob.base))]) for c in range(len(prob.base))]
+
+
+def angle_variances(prob: Problem, x: np.ndarray, lin: Linearised, sources: ErrorSources, board_covs: list[np.ndarray],
+                    moved: Callable[[CameraCalibration, np.ndarray], CameraCalibration]) -> tuple[float, float]:
+    """The frames' mean angle variance (rad^2, per angle) with the refined poses, and with the board poses
+    held, each error propagated through its own least squares.
+
+    board_covs: per camera the board calibration's (15, 15) covariance (reconstruct_std.parameter_cov). Held,
+    the board poses' errors (with the intrinsics' they absorbed) are a source of the angles' error; refined,
+    the same intrinsics move the poses with the angles (:func:`refined_pose_covariances`).
+    """
+    J = lin.J
+    refined = np.diag(_propagated(lin.M, sources))[prob.n_pose:]
+    M_q = _gain(J[:, prob.n_pose:])  # the angles alone, the poses held
+    held = ErrorSources(sources.white, sources.shifts, [])  # the intrinsics are in the board covariance
+    board = np.diag(_propagated(M_q, held)).copy()
+    for c, (cal, (dr_k, _)) in enumerate(zip(prob.base, sources.intrinsics)):
+        T_inv = np.linalg.inv(_pose_jacobian(cal, x[6 * c: 6 * c + 6], moved))  # d delta / d(rvec, tvec)
+        D = M_q @ np.hstack([J[:, 6 * c: 6 * c + 6] @ T_inv, dr_k])  # (angles, 15)
+        board += np.einsum("ij,jk,ik->i", D, board_covs[c], D)
+    return float(refined.mean()), float(board.mean())
+
+
+def _gain(J: np.ndarray) -> np.ndarray:
+    """M = (J'J)^-1 J' (params, rows). A vanishing ridge stands in for the pseudo-inverse (an angle no
+    pixel of the used frames sees, a payload hidden there, gets no gain) at a twentieth of its time."""
+    N = J.T @ J
+    ridge = RIDGE * np.trace(N) / len(N)
+    return np.linalg.solve(N + ridge * np.eye(len(N)), J.T)
+
+
+def _propagated(M: np.ndarray, sources: ErrorSources) -> np.ndarray:
+    """Cov (params, params) of the solution from every source, through the gain M (:func:`_gain`)."""
+    cov = (M * sources.white**2) @ M.T
+    for dr, sigma in sources.shifts:
+        d = M @ dr
+        cov += sigma**2 * np.outer(d, d)
+    for dr, Sk in sources.intrinsics:
+        D = M @ dr
+        cov += D @ Sk @ D.T
+    return cov
 
 
 def _tracks(prob: Problem) -> list[np.ndarray]:

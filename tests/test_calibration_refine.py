@@ -156,6 +156,20 @@ def test_near_noiseless_tracks_do_not_make_good_board_poses_look_inconsistent():
                               np.array([1.2, 0.4]))[0] == "rejected"
 
 
+def test_consistent_board_poses_are_refined_when_that_predicts_smaller_angle_errors(two_cameras):
+    """A far world board leaves poses 0.1-0.4 deg off whose markers still look consistent (0.125 / 0.233 px
+    against 0.013 px of noise, far-board seed 710); predicted, the angles' std is 0.156 deg refined against
+    0.238 with the board poses held, and refining took theta1 0.27 -> 0.20 deg (seed 711: 0.16 -> 0.036)."""
+    from calibration.refine import refinement_verdict
+    figures = np.array([0.06, 0.06]), np.array([0.006, 0.006]), np.array([0.125, 0.233]), np.array([0.013, 0.013]), \
+        np.array([0.38, 0.31])
+    assert refinement_verdict(*figures, (0.156, 0.238))[0] == "ok"
+    status, reason = refinement_verdict(*figures, (0.05, 0.03))
+    assert status == "skipped" and "0.050 deg refined against 0.030 held" in reason
+    report = two_cameras[-1].calibrations["cam0"].extra["refinement"]
+    assert 0 < report["angle_std_refined_deg"] < report["angle_std_board_deg"]  # bad board poses: refining helps
+
+
 def test_a_single_camera_is_skipped(tmp_path):
     session = make_session(tmp_path, cameras=("cam1",))
     true = {"cam1": look_at_camera("cam1", SIDE)}
