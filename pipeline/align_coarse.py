@@ -6,12 +6,16 @@ over the offset search window, sub-sample by a parabola through its peak. See do
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.signal import correlate
 
 from pipeline.errors import DataError, StageError
 from pipeline.platform_log import PlatformLog, check_coverage
+
+if TYPE_CHECKING:  # annotation only: align imports this module
+    from pipeline.align import _Track
 
 MIN_MOTION_PX = 2.0  # predicted marker motion (rms px) below which the log is too weak to align on
 AMBIGUOUS_RATIO = 0.9  # second correlation peak / main peak above which the offset is ambiguous

@@ -15,7 +15,7 @@ from scipy.interpolate import CubicSpline, make_smoothing_spline
 from pipeline.errors import DataError
 from pipeline.model import nbkin
 from pipeline.model.geometry import ship_to_world
-from pipeline.platform_log import PlatformLog, platform_time
+from pipeline.platform_log import PlatformLog
 from pipeline.session import Excitation
 
 log = logging.getLogger(__name__)

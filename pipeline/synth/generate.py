@@ -25,7 +25,7 @@ from pipeline.session import ANGLES, Session, load_session
 from pipeline.synth import toml_out
 from pipeline.synth.board import board_visible, calibration_poses, render_board, world_board_pose
 from pipeline.synth.camera import look_at_calibration
-from pipeline.synth.render import CameraView, Imaging, render_frame
+from pipeline.synth.render import CameraView, render_frame
 from pipeline.synth.rig import Trajectory, exposure_times, lookup_trajectory, rig_scene, rig_states
 from pipeline.synth.scenario import Scenario, SynthCamera, load_scenario
 from pipeline.synth.writer import FrameSink, frame_schedule, write_image, write_platform_log, write_timestamps
