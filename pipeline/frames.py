@@ -68,8 +68,15 @@ def _read_timestamps(path: Path) -> pd.DataFrame:
             raw = ts[col].iloc[bad[0]]
             raise DataError(f"{path}: line {bad[0] + 2}: '{col}' is " + ("empty" if pd.isna(raw) else f"{str(raw)!r}, not a number"))
         ts[col] = number
-    if not np.all(ts["frame"] == np.round(ts["frame"])) or not np.all(np.diff(ts["frame"].to_numpy()) > 0):
-        raise DataError(f"{path}: 'frame' must be increasing integers")
+    frame = ts["frame"].to_numpy(float)
+    fractional = np.flatnonzero(frame != np.round(frame))
+    if fractional.size:
+        raise DataError(f"{path}: line {fractional[0] + 2}: 'frame' is {frame[fractional[0]]:g}, not an integer")
+    back = np.flatnonzero(np.diff(frame) <= 0)
+    if back.size:  # a repeated or reordered counter, named by its line (the header is line 1)
+        i = int(back[0])
+        raise DataError(f"{path}: line {i + 3}: 'frame' {frame[i + 1]:g} does not increase on line {i + 2}'s "
+                        f"{frame[i]:g}: frame counters must be increasing integers")
     t = ts["t_s"].to_numpy(float)
     back = np.flatnonzero(np.diff(t) <= 0)
     if back.size:  # a clock that runs back or stands still: no frame order to trust

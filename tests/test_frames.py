@@ -151,7 +151,10 @@ def test_unusable_sources_are_data_errors(tmp_path):
     with pytest.raises(DataError, match="bad.csv: line 3: 't_s' is empty"):
         open_frames(Camera(name="c", source=cam.source, timestamps=bad), 0.1)
     bad.write_text("frame,t_s\n0,0.0\n1.5,0.03\n")
-    with pytest.raises(DataError, match="bad.csv: 'frame' must be increasing integers"):
+    with pytest.raises(DataError, match="bad.csv: line 3: 'frame' is 1.5, not an integer"):
+        open_frames(Camera(name="c", source=cam.source, timestamps=bad), 0.1)
+    bad.write_text("frame,t_s\n0,0.0\n1,0.03\n1,0.06\n")  # a repeated counter: the line that repeats it
+    with pytest.raises(DataError, match="bad.csv: line 4: 'frame' 1 does not increase on line 3's 1"):
         open_frames(Camera(name="c", source=cam.source, timestamps=bad), 0.1)
     bad.write_text("frame,t_s\n0,0.0\n1,0.06\n2,0.03\n")  # two frames' times swapped
     with pytest.raises(DataError, match="bad.csv: 't_s' must increase with 'frame': frame 2 at 0.03 s"):
