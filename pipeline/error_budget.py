@@ -43,7 +43,8 @@ MEDIAN_CHI2_1 = 0.4549  # median of a chi-square with one degree of freedom
 
 # the stages a twin runs again: their warnings are the twin's (or were the session's, said already)
 TWIN_LOGGERS = ("pipeline.reconstruct", "pipeline.reconstruct_inputs", "pipeline.reconstruct_std",
-                "pipeline.codec_lag", "pipeline.ukf_filter", "pipeline.track", "pipeline.frames", "pipeline.platform_log")
+                "pipeline.reconstruct_grazing", "pipeline.codec_lag", "pipeline.ukf_filter", "pipeline.track",
+                "pipeline.frames", "pipeline.platform_log")
 
 
 def estimate_error_budget(session: Session, results_dir: Path, *, twin_duration_s: float = 6.0,

@@ -24,6 +24,7 @@ from pipeline.reconstruct_inputs import (Timeline, build_timeline, clock_std, me
                                          pixel_noise_guess, platform_pose, unbridged_angles, usable_alignment)
 from pipeline.reconstruct_bias import (SLOW_ERROR_PRIOR_PX, predicted_pixels, slow_error_sigmas, slow_error_std,
                                       slow_residuals, stacked)
+from pipeline.reconstruct_grazing import warn_if_grazing
 from pipeline.reconstruct_std import (board_corners, camera_gains, joint_parameter_cov, pixel_covariances,
                                       unstated_uncertainty)
 from pipeline.reconstruct_std import calibration_std as calibration_std_of
@@ -165,7 +166,9 @@ def reconstruct(session: Session, tracks: pd.DataFrame, calibrations: dict[str, 
     std_parts, info["slow_error_px"] = _systematic_std(h, xs[e], A_nom[e], cam_roles, setup.sigma_px, covs, pose,
                                                        A_S, timeline.grid_t, alignment, slow, log_noise,
                                                        inter_frame, state_std[:, layout.angles])
-    return _results(timeline, xs, state_std, std_parts, A_nom, layout, session, has_payload, pose, info)
+    rec = _results(timeline, xs, state_std, std_parts, A_nom, layout, session, has_payload, pose, info)
+    info["lone_grazing_share"] = warn_if_grazing(rows, calibrations, rec.t_s, rec.A, rec.M, session.frame_interval_s)
+    return rec
 
 
 def _systematic_std(h: MarkerProjector, x, A, cam_roles: list[np.ndarray], sigma_px, covs, pose, A_S, t, alignment,

@@ -113,6 +113,7 @@ def test_single_camera_nearly_level_degrades_gracefully(tmp_path):
     assert np.all(np.mean(np.abs(err) <= 2 * std, axis=0) > 0.9)
     assert rec.info["n_reinit"] <= 1 and rec.info["n_bridged"] == 0
     assert np.median(std[:, 1]) > 2 * np.median(std[:, 0])  # the filter knows which angle it cannot see well
+    assert 0.05 < rec.info["lone_grazing_share"] < 0.5  # and a warning names the grazing line of sight
 
 
 def test_gap_is_bridged_with_growing_std(tmp_path):
