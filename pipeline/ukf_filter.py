@@ -142,7 +142,7 @@ def run_filter(setup: FilterSetup, q_angle: float, q_pivot: float, stop: int | N
             # a marker gated in every camera for a while: the state is on a wrong branch (one camera
             # sees a marker and its mirror image alike) or lost: restart from the pixels. Per marker:
             # a hook still passing does not hold up a payload whose angles run away meanwhile.
-            lost = max(gated_in_a_row.values(), default=0) >= setup.lost_after
+            lost = 0 in g.roles and max(gated_in_a_row.values(), default=0) >= setup.lost_after
             x, P = _restart_if(lost, setup, g, x, P, run)
             gated_in_a_row = {} if lost else gated_in_a_row
             # one camera cannot tell a marker from its mirror image across the line of sight, where
@@ -154,8 +154,10 @@ def run_filter(setup: FilterSetup, q_angle: float, q_pivot: float, stop: int | N
 
 
 def _restart_if(condition: bool, setup: FilterSetup, g: Group, x, P, run: FilterRun):
-    """(x, P) restarted from group g's pixels (setup.reinit) when ``condition``, else unchanged."""
-    if not condition or setup.reinit is None:
+    """(x, P) restarted from group g's pixels (setup.reinit) when ``condition``, else unchanged. A restart
+    casts the hook's ray, so a camera frame without the hook leaves the state to the next that has it (an
+    outside check's hook hidden from one camera for 0.6 s crashed the reconstruction on such a frame)."""
+    if not condition or setup.reinit is None or 0 not in g.roles:
         return x, P
     run.n_reinit += 1
     return setup.reinit(g)

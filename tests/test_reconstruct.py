@@ -116,6 +116,21 @@ def test_single_camera_nearly_level_degrades_gracefully(tmp_path):
     assert 0.05 < rec.info["lone_grazing_share"] < 0.5  # and a warning names the grazing line of sight
 
 
+def test_a_payload_back_before_the_hook_after_a_gap_waits_for_the_hook_to_restart(tmp_path):
+    """After 0.7 s with nothing seen the filter restarts from the pixels, which needs the hook's ray; here the
+    payload comes back 0.2 s before the hook (an outside check's occlusion crashed with "0 is not in list")."""
+    session = make_session(tmp_path / "s")
+    cfg = SynthConfig(duration_s=8.0, gap_s=(4.0, 4.7), outlier_rate=0.0, drop_rate=0.0, seed=6)
+    tracks, truth, _ = synth_tracks(session, two_cameras(), cfg)
+    hook_late = (tracks["marker"] == "hook") & tracks["t_s"].between(4.7, 4.9)
+    tracks.loc[hook_late, "status"] = "missing"
+    rec = reconstruct_exact(session, tracks, two_cameras())
+    err = angle_errors(rec.angles, truth)
+    t = rec.angles["t_s"].to_numpy()[: len(err)]
+    assert rec.info["n_reinit"] >= 1
+    assert np.abs(err[t > 5.2]).max() < 0.2  # back on the swing once the hook is seen again
+
+
 def test_gap_is_bridged_with_growing_std(tmp_path):
     session = make_session(tmp_path / "s")
     cals = two_cameras()
