@@ -15,6 +15,7 @@ from calibration.io import CameraCalibration
 from pipeline.model.geometry import rig_points
 from pipeline.platform_log import PlatformLog
 from pipeline.reconstruct_inputs import measurement_rows, pixel_noise_guess
+from pipeline.reconstruct_std import stated_exact
 from pipeline.session import Session
 from pipeline.ukf_model import ROLES, initial_angles
 
@@ -25,6 +26,7 @@ MIN_FRAMES = 20  # fewer usable frames: skipped
 MIN_HOOK_SPREAD_M = 0.03  # rms spread of the hook positions; below it the rig is one point, no geometry
 BOARD_SIGMA_FLOOR_PX = 0.25  # corner noise assumed at least this (a PnP RMS understates it)
 DEFAULT_PRIOR = (0.2, 0.01)  # deg, m: pose prior when the pose did not come from a board image
+EXACT_PRIOR = (1e-4, 1e-5)  # deg, m: a calibration stating itself exact (rms_px 0, no std) is held
 REST_TOLERANCE = (np.radians(0.05), 1e-3)  # rad, m: a platform log within this is a platform at rest
 
 
@@ -173,7 +175,10 @@ def _assemble(session, rows, links, cameras, calibrations) -> Problem:
 
 
 def _prior(session: Session, name: str, cal: CameraCalibration) -> Prior:
-    """The board prior when this pose came from a board image, else the documented default."""
+    """The board prior when this pose came from a board image, else the documented default; a
+    calibration stating itself exact is held there (its angles' std takes it as exact)."""
+    if stated_exact(cal):
+        return Prior(sigma_rot=np.radians(EXACT_PRIOR[0]), sigma_pos=EXACT_PRIOR[1])
     cam = next((c for c in session.cameras if c.name == name), None)
     rms = cal.extra.get("quality", {}).get("extrinsics_rms_px")
     if cam is None or rms is None or cam.board_origin_m is None:

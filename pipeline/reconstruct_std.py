@@ -101,15 +101,16 @@ def _refined_pose_cov(cal: CameraCalibration) -> tuple[np.ndarray, np.ndarray] |
     return np.asarray(cov, float), np.asarray(cross, float)
 
 
-def _exact(cal: CameraCalibration) -> bool:
-    """A calibration stating rms_px = 0 and no parameter std or covariance: exact (synthetic)."""
+def stated_exact(cal: CameraCalibration) -> bool:
+    """A calibration stating rms_px = 0 and no parameter std or covariance: exact (synthetic). The refine
+    stage holds such a pose (calibration/refine_problem.py), so it stays exact."""
     quality = cal.extra.get("quality") or {}
     return cal.rms_px == 0 and not quality.get("std") and quality.get("cov") is None
 
 
 def unstated_uncertainty(cal: CameraCalibration, board_W: np.ndarray | None) -> list[str]:
     """What of the calibration's uncertainty is unknown, so left out of the std: [], or names."""
-    if _exact(cal):
+    if stated_exact(cal):
         return []
     missing = [] if intrinsics_cov(cal).any() else ["intrinsics (quality.cov or quality.std)"]
     if board_W is None and not _stated_pose_cov(cal).any() and _refined_pose_cov(cal) is None:
@@ -130,7 +131,7 @@ def parameter_cov(cal: CameraCalibration, board_W: np.ndarray | None) -> np.ndar
     The one calibration covariance of the pipeline: the per-frame std here and the error
     budget's Monte Carlo (perturbed_calibrations) both use it, through :func:`joint_parameter_cov`.
     """
-    if _exact(cal):
+    if stated_exact(cal):
         return np.zeros((15, 15))
     Sk = intrinsics_cov(cal)
     S = np.zeros((15, 15))
@@ -179,12 +180,15 @@ def joint_parameter_cov(calibrations: dict[str, CameraCalibration], boards: dict
     index = {name: i for i, name in enumerate(calibrations)}
     for i, (name, cal) in enumerate(calibrations.items()):
         S[15 * i: 15 * i + 15, 15 * i: 15 * i + 15] = parameter_cov(cal, boards[name])
+    exact = [stated_exact(cal) for cal in calibrations.values()]
     for i, cal in enumerate(calibrations.values()):
-        if _refined_pose_cov(cal) is None or _exact(cal):
+        if _refined_pose_cov(cal) is None or exact[i]:
             continue
         for other, block in (cal.extra["refinement"].get("cross_cov") or {}).items():
             j = index.get(other)
-            if j is not None and j != i and np.shape(block) == (6, 15):
+            # with an exact camera (zero block) a covariance would not be one: its angles' variance came out
+            # negative, the std NaN (an outside check: a board camera refined beside an exact JSON one)
+            if j is not None and j != i and not exact[j] and np.shape(block) == (6, 15):
                 S[15 * i: 15 * i + 6, 15 * j: 15 * j + 15] = block
                 S[15 * j: 15 * j + 15, 15 * i: 15 * i + 6] = np.transpose(block)
     return S

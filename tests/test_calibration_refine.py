@@ -96,6 +96,22 @@ def test_two_cameras_recover_the_rig_projections_and_the_angles(two_cameras):
     assert np.all(after <= 0.1), after
 
 
+def test_a_calibration_stated_exact_is_held_and_its_neighbours_std_stays_finite(two_cameras):
+    """A JSON calibration with rms_px 0 and no std is exact: refined beside a board camera it moved 0.2 deg with
+    zero covariance, whose cross-covariance with the other made psi1 / psi2's std NaN (an outside check)."""
+    session, true, tracks, truth, start, _ = two_cameras
+    exact = dataclasses.replace(true["cam1"], rms_px=0.0, extra={})
+    result = refine_extrinsics(session, tracks, {"cam0": start["cam0"], "cam1": exact})
+    report = result.calibrations["cam1"].extra["refinement"]
+    assert result.status == "ok" and report["rotation_change_deg"] < 1e-3 and report["centre_change_m"] < 1e-4
+    assert result.calibrations["cam0"].extra["refinement"]["rotation_change_deg"] > 0.01
+    S = joint_parameter_cov(result.calibrations, {"cam0": None, "cam1": None})
+    assert np.linalg.eigvalsh(S).min() >= -1e-12 * np.abs(S).max() and not S[15:].any()
+    angles = reconstruct(session, tracks, result.calibrations).angles
+    assert np.isfinite(angles[[f"{a}_std_deg" for a in ("theta1", "psi1", "theta2", "psi2")]].to_numpy()).all()
+    assert np.all(np.sqrt(np.nanmean(angle_errors(angles, truth) ** 2, axis=0)) <= 0.1)
+
+
 def test_refined_poses_state_their_covariance_with_the_intrinsics(tmp_path):
     """The refined poses' stated covariance (calibration/refine_cov.py) covers their errors together with the
     intrinsics' errors that moved them: Mahalanobis^2 per degree of freedom of all cameras' pose and intrinsics
