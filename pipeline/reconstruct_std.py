@@ -274,7 +274,13 @@ def pixel_covariances(h: MarkerProjector, x: np.ndarray, A: np.ndarray, cam_role
 def calibration_std(G: np.ndarray, C: np.ndarray, n_angles: int) -> np.ndarray:
     """Per-frame std (N, a) rad of the angles from the cameras' calibration errors: Cov(q) = G C G',
     G (N, p, m) the stacked gains (:func:`camera_gains`), C (N, m, m) :func:`pixel_covariances`."""
-    return np.sqrt(np.einsum("nam,nml,nal->na", G, C, G))[:, :n_angles]
+    var = np.einsum("nam,nml,nal->na", G, C, G)[:, :n_angles]
+    # C is positive semi-definite (joint_parameter_cov), so below zero is rounding; more is said, not left a NaN
+    if np.any(var < -1e-9 * max(float(np.abs(var).max()), 1e-30)):
+        log.warning("reconstruct: the calibrations' joint covariance is not positive semi-definite (angle variances "
+                    "down to %.3g rad^2): their quality / refinement keys disagree; the calibration std is clipped "
+                    "at 0 there", float(var.min()))
+    return np.sqrt(np.maximum(var, 0.0))
 
 
 def angles_per_shift(h: MarkerProjector, x: np.ndarray, A: np.ndarray, direction: np.ndarray,

@@ -534,3 +534,14 @@ def test_a_barely_seen_angle_is_named_in_a_warning(caplog):
     _warn_poorly_seen(std, 1)
     assert "the cameras barely see psi1 0.60, psi2 3.10" in caplog.text and "theta" not in caplog.text
     assert "line of sight" in caplog.text
+
+
+def test_a_joint_covariance_that_is_not_one_is_said_and_gives_no_nan_std(caplog):
+    from pipeline.reconstruct_std import calibration_std
+    G = np.array([[[1.0, 1.0]]])  # one frame, one angle, two pixels
+    C = np.array([[[1.0, -2.0], [-2.0, 1.0]]])  # not positive semi-definite: variance 1 + 1 - 4 < 0
+    with caplog.at_level(logging.WARNING):
+        std = calibration_std(G, C, 1)
+    assert np.isfinite(std).all() and std[0, 0] == 0.0
+    assert "not positive semi-definite" in caplog.text
+    assert calibration_std(G, np.array([[[1.0, 0.5], [0.5, 1.0]]]), 1)[0, 0] == pytest.approx(np.sqrt(3.0))
