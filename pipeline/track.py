@@ -141,7 +141,8 @@ class CameraTracker:
         image = frame.image
         if image.ndim == 2 and self.priors[names[0]].marker.appearance == "color":
             if not self._warned_grey:
-                log.warning("camera '%s': grey frames: colour markers cannot be seen", self.camera)
+                log.warning("camera '%s': frame %d is grey: colour markers cannot be seen in it (missing); later "
+                            "grey frames are not named", self.camera, frame.counter)
                 self._warned_grey = True
             return {name: (np.nan, np.nan, 0.0, "missing") for name in names}
         preds, reach, blobs = {}, {}, []

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import logging
+
+import cv2
 import numpy as np
 import pytest
 
@@ -113,6 +116,17 @@ def test_bright_markers_on_sixteen_bit_grey_with_gaps_and_a_bad_frame(tmp_path):
     # retro-reflective spheres (ambient 0.85): intensity weights still lean to the lit side a little
     assert np.linalg.norm(_uv(tracks, "hook")[good] - cal.project(M)[good], axis=1).max() < 0.4
     assert np.linalg.norm(_uv(tracks, "payload")[good] - cal.project(K)[good], axis=1).max() < 0.4
+
+
+def test_a_grey_frame_in_a_colour_camera_is_named_and_its_markers_missing(tmp_path, caplog):
+    frames, _ = ss.rig_frames(T[:12], np.random.default_rng(8))
+    frames[7] = cv2.cvtColor(frames[7], cv2.COLOR_BGR2GRAY)  # another tool wrote one frame grey
+    folder = ss.write_session(tmp_path, frames)
+    with caplog.at_level(logging.WARNING):
+        tracks = _track(folder)
+    assert "camera 'cam0': frame 7 is grey: colour markers cannot be seen in it (missing)" in caplog.text
+    hook = tracks[tracks.marker == "hook"].set_index("frame").status
+    assert hook[7] == "missing" and (hook.drop(index=7) == "ok").all()
 
 
 @pytest.mark.parametrize("bits", [10, 12])
