@@ -19,7 +19,7 @@ import numpy as np
 
 from pipeline.errors import SessionError
 from pipeline.session_interval import frame_interval
-from pipeline.session_schema import ANGLES, _Reader
+from pipeline.session_schema import ANGLES, TOP_TABLES, _Reader
 
 log = logging.getLogger(__name__)
 
@@ -218,14 +218,10 @@ def _sub(raw: dict, dotted: str):
 
 def _build(raw: dict, folder: Path, toml_path: Path, require_recording: bool = True) -> Session:
     r = _Reader(toml_path)
-    top_known = {"session", "rig", "antiswing", "platform", "alignment", "calibration", "camera",
-                 "marker", "simulation", "fit"}
-    for key in raw:
-        if key not in top_known:
-            r.warn_unknown(key, key, top_known)
+    r.warn_unknown_keys(raw)
     for required in ("session", "rig"):
         if required not in raw:
-            close = difflib.get_close_matches(required, [k for k in raw if k not in top_known], n=1)
+            close = difflib.get_close_matches(required, [k for k in raw if k not in TOP_TABLES], n=1)
             hint = f" (found '[{close[0]}]': misspelt?)" if close else ""
             raise r.fail(required, f"missing required table [{required}]{hint}")
     s = r.table(raw["session"], "session", "session")
@@ -236,10 +232,6 @@ def _build(raw: dict, folder: Path, toml_path: Path, require_recording: bool = T
     platform = r.table(raw.get("platform", {}), "platform", "platform")
     alignment = Alignment(**r.table(raw.get("alignment", {}), "alignment", "alignment"))
     board = r.table(_sub(raw, "calibration.board") or {}, "calibration.board", "calibration.board")
-    if isinstance(raw.get("calibration"), dict):
-        for key in raw["calibration"]:
-            if key != "board":
-                r.warn_unknown(f"calibration.{key}", key, {"board"})
     board = Board(**board)
     if board.type == "charuco" and board.marker_m is None:
         raise r.fail("calibration.board.marker_m", "required for a charuco board")

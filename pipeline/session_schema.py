@@ -67,6 +67,7 @@ _SCHEMA: dict[str, dict[str, tuple[str, object]]] = {
     "fit": {"free": ("strlist", ("damping", "k_l", "initial_state")), "window_s": ("num2", None)},
 }
 _SUBTABLES = {"rig": ("damping", "pulleys_m"), "calibration": ("board",), "simulation": ("excitation",)}
+TOP_TABLES = frozenset(name.split(".")[0] for name in _SCHEMA)
 _CHOICES = {
     ("antiswing", "law"): ("paper", "symmetric"),
     ("alignment", "method"): ("auto", "manual"),
@@ -81,6 +82,7 @@ class _Reader:
 
     def __init__(self, file: Path):
         self.file = file
+        self._warned: set[str] = set()  # dotted keys already named (warn_unknown_keys, then table)
 
     def fail(self, key: str, what: str) -> SessionError:
         return SessionError(f"{self.file}: key '{key}': {what}")
@@ -110,7 +112,29 @@ class _Reader:
                 raise self.fail(dotted, f"must be one of {', '.join(choices)}, got '{out[key]}'")
         return out
 
+    def warn_unknown_keys(self, raw: dict) -> None:
+        """Every table's unknown keys, named before any table is checked: a missing key's error would
+        otherwise stop the run before a later table's misspelt keys were named (an outside check)."""
+        for key in raw:
+            if key not in TOP_TABLES:
+                self.warn_unknown(key, key, TOP_TABLES)
+        tables = {**_SCHEMA, **{name: {} for name in _SUBTABLES if name not in _SCHEMA}}  # [calibration]
+        for name, schema in tables.items():
+            data = raw
+            for part in name.split("."):
+                data = data.get(part) if isinstance(data, dict) else None
+            known = set(schema) | set(_SUBTABLES.get(name, ()))
+            items = data if isinstance(data, list) else [data]
+            for i, item in enumerate(items):
+                label = f"{name}[{i}]" if isinstance(data, list) else name
+                for key in item if isinstance(item, dict) else ():
+                    if key not in known:
+                        self.warn_unknown(f"{label}.{key}", key, known)
+
     def warn_unknown(self, dotted: str, key: str, known) -> None:
+        if dotted in self._warned:
+            return
+        self._warned.add(dotted)
         close = difflib.get_close_matches(key, sorted(known), n=1, cutoff=0.5)
         hint = f"; did you mean '{close[0]}'?" if close else ""
         log.warning("%s: unknown key '%s' ignored%s", self.file, dotted, hint)

@@ -89,6 +89,18 @@ def test_unknown_optional_key_warns_with_closest(write_session, example_toml, ca
     assert any("did you mean 'pretension_n'" in r.getMessage() for r in caplog.records)
 
 
+def test_every_misspelt_key_is_named_before_a_missing_key_stops_the_run(write_session, example_toml, caplog):
+    """An outside check misspelt rig.main_cable_m and a damping key: only the first was named before the error."""
+    text = replace_line(example_toml, r"main_cable_m", "main_cabel_m = 1.0")
+    text = text.replace("[[camera]]", "[[camera]]\nexposure = 0.01", 1)
+    with caplog.at_level(logging.WARNING), pytest.raises(SessionError, match="rig.main_cable_m': missing required key"):
+        load_session(write_session(text + "\n[calibration]\nbord = 1\n"))
+    named = [r.getMessage() for r in caplog.records]
+    misspelt = (("rig.main_cabel_m", "main_cable_m"), ("camera[0].exposure", "exposure_s"), ("calibration.bord", "board"))
+    for key, hint in misspelt:
+        assert sum(f"unknown key '{key}' ignored; did you mean '{hint}'?" in m for m in named) == 1, named
+
+
 def test_device_without_pulleys_is_an_error(write_session, example_toml):
     text = example_toml.replace("[rig.pulleys_m]\nC = [1.67, 0.0, 2.30]\nJ = [0.84, -0.78, 2.15]\nQ = [0.84, 0.78, 2.15]\n", "")
     with pytest.raises(SessionError, match="rig.pulleys_m"):
