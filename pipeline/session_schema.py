@@ -82,7 +82,6 @@ class _Reader:
 
     def __init__(self, file: Path):
         self.file = file
-        self._warned: set[str] = set()  # dotted keys already named (warn_unknown_keys, then table)
 
     def fail(self, key: str, what: str) -> SessionError:
         return SessionError(f"{self.file}: key '{key}': {what}")
@@ -92,10 +91,7 @@ class _Reader:
         if not isinstance(data, dict):
             raise self.fail(label, "must be a table")
         schema = _SCHEMA[schema_name]
-        known = set(schema) | set(_SUBTABLES.get(schema_name, ()))
-        for key in data:
-            if key not in known:
-                self.warn_unknown(f"{label}.{key}", key, known)
+        known = set(schema) | set(_SUBTABLES.get(schema_name, ()))  # its unknown keys: warn_unknown_keys
         out = {}
         for key, (kind, default) in schema.items():
             dotted = f"{label}.{key}"
@@ -132,9 +128,6 @@ class _Reader:
                         self.warn_unknown(f"{label}.{key}", key, known)
 
     def warn_unknown(self, dotted: str, key: str, known) -> None:
-        if dotted in self._warned:
-            return
-        self._warned.add(dotted)
         close = difflib.get_close_matches(key, sorted(known), n=1, cutoff=0.5)
         hint = f"; did you mean '{close[0]}'?" if close else ""
         log.warning("%s: unknown key '%s' ignored%s", self.file, dotted, hint)
